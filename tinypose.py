@@ -1,0 +1,49 @@
+"""The `tinypose` command: one entry point that dispatches to the model, training and service rooms.
+
+Each room owns a small `cli.py` that declares its sub-commands with argparse only; the heavy imports
+(torch, onnxruntime, moderngl) happen inside the command that needs them, so `tinypose serve` and
+`tinypose predict --server` never load torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from model.errors import TinyPoseError
+
+ROOMS = ("model.cli", "training.cli", "service.cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Collect every room's sub-commands into one parser."""
+    import importlib
+
+    parser = argparse.ArgumentParser(
+        prog="tinypose",
+        description="TinyDETR-Pose: 6DoF object pose estimation in one forward pass.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for room in ROOMS:
+        importlib.import_module(room).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; user errors become a one-line message and a non-zero exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.run(args)
+    except TinyPoseError as err:
+        print(f"tinypose {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"tinypose {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,22 @@
+"""Sub-commands of the training room: synth, check-dataset, train, eval.
+
+Each command module declares its arguments at import time with argparse only and imports torch, moderngl
+and friends inside its `run` function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+COMMAND_MODULES = (
+    "training.synthesis.command",
+    "training.check_dataset",
+    "training.train_command",
+    "training.evaluation.command",
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(subparsers)
