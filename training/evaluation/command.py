@@ -1,0 +1,158 @@
+"""`tinypose eval (--weights CKPT | --onnx FILE | --results CSV) --data DIR --split S [...]`.
+
+Declares arguments only; numpy, torch, onnxruntime and the renderer are imported inside `run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+DEFAULT_METHOD = "tinydetrpose"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "eval",
+        help="score poses on a BOP split: AUC of ADD-S / ADD(-S) and BOP19 AR",
+        description="Evaluate our checkpoint, an exported ONNX engine or any method's BOP result CSV.",
+    )
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--weights", type=Path, help="our checkpoint (.pt)")
+    source.add_argument("--onnx", type=Path, help="an engine written by `tinypose export`")
+    source.add_argument(
+        "--results", type=Path, help="a BOP result CSV (scene_id,im_id,obj_id,score,R,t,time)"
+    )
+    parser.add_argument("--data", type=Path, required=True, help="BOP dataset root")
+    parser.add_argument("--split", required=True, help="split folder, e.g. test")
+    parser.add_argument("--targets", type=Path, help="targets JSON restricting the evaluated instances")
+    parser.add_argument("--json", type=Path, help="write the metrics as JSON here")
+    parser.add_argument("--report", type=Path, help="folder for tables, curves, drawn images and the CSV")
+    parser.add_argument("--method", default=DEFAULT_METHOD, help="method name of the written result CSV")
+    parser.add_argument(
+        "--symmetric",
+        default="13,16,19,20,21",
+        help="object ids scored with ADD-S in ADD(-S) (default: PoseCNN's YCB-V set), or 'models' for "
+        "every object with symmetries in models_info.json",
+    )
+    parser.add_argument("--no-bop", action="store_true", help="skip BOP19 AR")
+    parser.add_argument("--no-vsd", action="store_true", help="skip VSD (no rendering)")
+    parser.add_argument("--min-score", type=float, default=0.0, help="drop detections below this score")
+    parser.add_argument("--device", default="cpu", help="torch device for --weights")
+    parser.add_argument("--draw", type=int, default=8, help="images with drawn poses in the report")
+    parser.set_defaults(run=run)
+
+
+def parse_symmetric(text: str) -> frozenset[int] | None:
+    from model.errors import ConfigError
+
+    if text.strip().lower() == "models":
+        return None
+    try:
+        return frozenset(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(
+            f"--symmetric: expected comma-separated object ids or 'models', got {text!r}"
+        ) from None
+
+
+def dataset_name(root: Path) -> str:
+    """A name for the result file: the dataset folder without the characters BOP file names reserve."""
+    return re.sub(r"[^A-Za-z0-9]", "", root.resolve().name) or "dataset"
+
+
+def run(args: argparse.Namespace) -> int:
+    from training.evaluation.data import load_depth_mm, load_evaluation_data, renderer_factory
+    from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
+
+    config = EvaluationConfig(
+        symmetric_obj_ids=parse_symmetric(args.symmetric), bop=not args.no_bop, vsd=not args.no_vsd
+    )
+    data = load_evaluation_data(args.data, args.split, args.targets)
+    predictions = produce_predictions(args, data)
+    factory = renderer_factory() if config.bop and config.vsd else None
+    result = evaluate_predictions(
+        data.records, data.models, predictions, config, targets=data.targets,
+        load_depth=load_depth_mm, renderer_factory=factory, bop_targets=data.bop_targets,
+    )  # fmt: skip
+    summary = result.to_json_dict()
+    from training.evaluation import report
+
+    names = object_names(data)
+    print(report.terminal_table(result, names))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    if args.report:
+        report.write_report(args.report, result, data, names, max_images=args.draw)
+        if args.results is None:
+            from training.evaluation.results_csv import result_filename, write_results
+
+            name = result_filename(args.method, dataset_name(args.data), re.sub(r"[_-]", "", args.split))
+            write_results(args.report / name, predictions)
+    return 0
+
+
+def produce_predictions(args: argparse.Namespace, data: Any) -> list:
+    from training.evaluation import predictors
+
+    if args.results is not None:
+        return predictors.csv_predictions(args.results, data.records)
+    if args.onnx is not None:
+        predictor = predictors.OnnxPredictor(args.onnx, data.obj_ids, args.min_score)
+    else:
+        predictor = predictors.TorchPredictor(args.weights, data.obj_ids, args.min_score, args.device)
+    return predictors.predict_records(predictor, data.records, progress=_progress)
+
+
+def _progress(items):
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return items
+    return tqdm(items, desc="predict", unit="img")
+
+
+def object_names(data: Any) -> dict[int, str]:
+    """YCB-V object names when the dataset has YCB-V's 21 objects, else obj_OOOOOO."""
+    from model.config import YCBV_CLASS_NAMES
+
+    if data.obj_ids == list(range(1, len(YCBV_CLASS_NAMES) + 1)):
+        return {i: YCBV_CLASS_NAMES[i - 1] for i in data.obj_ids}
+    return {i: f"obj_{i:06d}" for i in data.obj_ids}
+
+
+def validate_onnx_against_torch(
+    onnx_path: str | Path, weights: str | Path, data: str | Path, split: str, max_drop: float = 0.5
+) -> dict[str, float]:
+    """Evaluate the ONNX engine and the checkpoint it came from on one split (ADD-S AUC, mean over objects).
+
+    Raises `model.errors.CheckpointError` when the engine scores more than `max_drop` AUC points below
+    PyTorch. Returns {"torch": auc, "onnx": auc, "drop": torch - onnx}. Used by `tinypose export --validate`.
+    """
+    from model.errors import CheckpointError
+    from training.evaluation import predictors
+    from training.evaluation.data import load_evaluation_data
+    from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
+
+    dataset = load_evaluation_data(data, split)
+    config = EvaluationConfig(bop=False)
+    torch_predictor = predictors.TorchPredictor(weights, dataset.obj_ids)
+    onnx_predictor = predictors.OnnxPredictor(onnx_path, torch_predictor.obj_ids)
+    scores = {}
+    for name, predictor in (("torch", torch_predictor), ("onnx", onnx_predictor)):
+        predictions = predictors.predict_records(predictor, dataset.records)
+        scores[name] = evaluate_predictions(
+            dataset.records, dataset.models, predictions, config
+        ).auc_adds.mean
+    scores["drop"] = scores["torch"] - scores["onnx"]
+    if scores["drop"] > max_drop:
+        raise CheckpointError(
+            onnx_path,
+            f"ADD-S AUC {scores['onnx']:.2f} is {scores['drop']:.2f} points below PyTorch's "
+            f"{scores['torch']:.2f} on {split} (allowed {max_drop})",
+        )
+    return scores
