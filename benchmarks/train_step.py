@@ -1,0 +1,99 @@
+"""One training step (forward + loss + backward + AdamW step) at batch 2, 640x640, 13 groups, on the CPU.
+
+Target: <= 2.0 s (LW-DETR's reference implementation: 4.3 s on this 2-core machine). The baseline measured
+in the same run is the forward pass alone in training mode, so the printed ratio says what the matcher,
+the losses, the backward pass and the optimiser add on top. Run: `python benchmarks/train_step.py`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.config import ModelConfig
+from model.tinydetr_pose import build_model
+from training.config import OptimConfig
+from training.losses import LossConfig, SetCriterion
+from training.matcher import HungarianMatcher
+from training.optim import build_optimizer
+
+
+def synthetic_batch(batch: int, size: int, objects: int, num_classes: int, points: int):
+    g = torch.Generator().manual_seed(0)
+    images = torch.randn(batch, 3, size, size, generator=g)
+    K = torch.tensor([[600.0, 0, size / 2], [0, 600.0, size / 2], [0, 0, 1]]).expand(batch, 3, 3).clone()
+    targets = []
+    for _ in range(batch):
+        centres = torch.rand(objects, 2, generator=g) * 0.6 + 0.2
+        targets.append(
+            {
+                "labels": torch.randint(0, num_classes, (objects,), generator=g),
+                "boxes": torch.cat([centres, torch.rand(objects, 2, generator=g) * 0.2 + 0.1], 1),
+                "centers": centres,
+                "rotations": torch.eye(3).expand(objects, 3, 3).clone(),
+                "translations": torch.cat([torch.zeros(objects, 2), torch.full((objects, 1), 0.8)], 1),
+                "log_depth": torch.full((objects,), 0.0),
+                "points": (torch.rand(objects, points, 3, generator=g) - 0.5) * 0.1,
+            }
+        )
+    return images, K, targets
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, default=640)
+    parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--groups", type=int, default=13)
+    parser.add_argument("--objects", type=int, default=4, help="ground-truth objects per image")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    config = ModelConfig(input_height=args.size, input_width=args.size, group_detr=args.groups)
+    model = build_model(config).train()
+    optimizer = build_optimizer(model, OptimConfig(), config.encoder.depth)
+    criterion = SetCriterion(LossConfig(), HungarianMatcher(), config.num_queries)
+    images, K, targets = synthetic_batch(args.batch, args.size, args.objects, config.num_classes, 512)
+
+    def forward_only() -> None:
+        with torch.no_grad():
+            model(images, K)
+
+    def train_step() -> None:
+        outputs = model(images, K)
+        loss = criterion(outputs, targets, (args.size, args.size)).total
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 0.1)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+
+    def timed(fn) -> list[float]:
+        fn()  # warm-up
+        times = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+        return times
+
+    base = timed(forward_only)
+    step = timed(train_step)
+    median_base, median_step = statistics.median(base), statistics.median(step)
+    print(f"input {args.batch}x3x{args.size}x{args.size}, {args.groups} groups, {args.objects} objects/img, "
+          f"{args.threads} threads, {args.repeats} runs (median / min)")  # fmt: skip
+    print(f"forward only (no grad, train mode): {median_base:.3f} s / {min(base):.3f} s")
+    print(f"training step:                      {median_step:.3f} s / {min(step):.3f} s "
+          f"= {args.batch / median_step:.2f} images/s")  # fmt: skip
+    print(f"ratio step / forward: {median_step / median_base:.2f}x; target <= 2.0 s, reference 4.3 s "
+          f"({4.3 / median_step:.2f}x faster than the reference)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,197 @@
+"""The training loop: config overrides, parameter groups and schedule, multi-scale resize, a real run on a
+tiny BOP fixture, kill-and-resume, 2-process gloo DDP and the overfit test (ADD-S AUC > 80)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from model.errors import ConfigError
+from training.config import OptimConfig, load_config
+from training.loop import resize_batch
+from training.optim import build_optimizer, lr_factor, parameter_groups
+
+REPO = Path(__file__).resolve().parents[1]
+CI_CONFIG = REPO / "configs" / "ci.yaml"
+ENTRY = textwrap.dedent(
+    """
+    import argparse, sys
+    sys.path.insert(0, {repo!r})
+    from training import train_command
+    parser = argparse.ArgumentParser()
+    train_command.register(parser.add_subparsers())
+    args = parser.parse_args(["train"] + sys.argv[1:])
+    sys.exit(args.run(args))
+    """
+)
+
+
+@pytest.fixture(scope="module")
+def fixture_data(tmp_path_factory) -> Path:
+    sys.path.insert(0, str(REPO / "tests"))
+    from bop_fixtures import make_bop_dataset
+
+    root = tmp_path_factory.mktemp("bop") / "data"
+    make_bop_dataset(root, split="train", images_per_scene=4, image_hw=(120, 160), separated=True)
+    return root
+
+
+def _entry(tmp_path: Path) -> Path:
+    script = tmp_path / "train_entry.py"
+    script.write_text(ENTRY.format(repo=str(REPO)))
+    return script
+
+
+def _rows(run_dir: Path) -> list[dict[str, str]]:
+    with (run_dir / "results.csv").open() as handle:
+        return list(csv.DictReader(handle))
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+
+
+def test_config_overrides_and_unknown_keys(tmp_path):
+    config = load_config(CI_CONFIG, ["optim.lr=2e-4", "model.group_detr=3", "sizes=[64,128]", "data.root=x"])
+    assert config.optim.lr == 2e-4 and config.model.group_detr == 3 and config.sizes == (64, 128)
+    assert config.model.encoder.depth == 2 and config.model.num_classes == 3
+    assert load_config(None).model == load_config(None, ["model.preset=tiny"]).model
+    for bad in (["optim.lrr=1"], ["model.encoder.dept=2"], ["sizes=[100]"], ["epochs=many"], ["nokey"]):
+        with pytest.raises(ConfigError):
+            load_config(CI_CONFIG, bad)
+    (tmp_path / "bad.yaml").write_text("optim: {lr: 1e-4, typo: 3}\n")
+    with pytest.raises(ConfigError, match="optim.typo"):
+        load_config(tmp_path / "bad.yaml")
+    resolved = tmp_path / "resolved.yaml"
+    resolved.write_text(config.to_yaml())
+    assert load_config(resolved) == config
+
+
+def test_parameter_groups_follow_lwdetr():
+    from model.tinydetr_pose import build_model
+
+    config = load_config(CI_CONFIG).model
+    model = build_model(config)
+    optim = OptimConfig()
+    groups = parameter_groups(model, optim, config.encoder.depth)
+    by_name = {name: group for group in groups for name in group["names"]}
+    depth = config.encoder.depth
+    block = next(
+        n for n in by_name if n.startswith("backbone.0.encoder.blocks.1.") and n.endswith("fc1.weight")
+    )
+    assert math.isclose(by_name[block]["lr"], 1.5e-4 * 0.8 ** (depth - 1) * 0.49)
+    pos = next(n for n in by_name if "pos_embed" in n)
+    assert by_name[pos]["weight_decay"] == 0 and math.isclose(
+        by_name[pos]["lr"], 1.5e-4 * 0.8 ** (depth + 1) * 0.49
+    )
+    norm_bias = next(n for n in by_name if n.startswith("backbone.0.encoder.") and n.endswith("norm1.bias"))
+    assert by_name[norm_bias]["weight_decay"] == 0
+    decoder = next(n for n in by_name if n.startswith("transformer.decoder."))
+    assert math.isclose(by_name[decoder]["lr"], 0.7e-4) and by_name[decoder]["weight_decay"] == 1e-4
+    assert by_name["class_embed.weight"]["lr"] == 1e-4
+    assert len(by_name) == sum(1 for p in model.parameters() if p.requires_grad)
+    build_optimizer(model, optim, depth)  # every parameter exactly once, or AdamW raises
+
+
+def test_schedules():
+    constant = OptimConfig()
+    assert [lr_factor(s, 100, constant) for s in (0, 50, 99)] == [1.0, 1.0, 1.0]
+    cosine = OptimConfig(schedule="cosine", warmup_steps=10, min_lr_ratio=0.1)
+    assert math.isclose(lr_factor(0, 110, cosine), 0.1) and math.isclose(lr_factor(9, 110, cosine), 1.0)
+    assert math.isclose(lr_factor(10, 110, cosine), 1.0)
+    assert math.isclose(lr_factor(60, 110, cosine), 0.55)
+    assert math.isclose(lr_factor(110, 110, cosine), 0.1)
+
+
+def test_resize_batch_keeps_the_targets_consistent():
+    images = torch.rand(1, 3, 128, 192)
+    K = torch.tensor([[[200.0, 0, 96], [0, 210.0, 64], [0, 0, 1]]])
+    target = {"boxes": torch.rand(1, 4), "log_depth": torch.tensor([0.3])}
+    out_images, out_K, (out_target,) = resize_batch(images, K, [target], 64)
+    assert out_images.shape == (1, 3, 64, 64)
+    sx, sy = 64 / 192, 64 / 128
+    assert torch.allclose(out_K[0, 0], torch.tensor([200 * sx, 0, 96 * sx]))
+    assert torch.allclose(out_K[0, 1], torch.tensor([0, 210 * sy, 64 * sy]))
+    # log canonical depth = log(t_z f_c / sqrt(fx fy)) shifts by -log sqrt(sx sy).
+    assert torch.isclose(out_target["log_depth"], torch.tensor([0.3 - 0.5 * math.log(sx * sy)])).all()
+    assert torch.equal(out_target["boxes"], target["boxes"])
+
+
+@pytest.mark.slow
+def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
+    runs = tmp_path / "runs"
+    args = [
+        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=3",
+        "batch_size=1", "max_steps_per_epoch=3", "checkpoint_every_steps=1", "optim.schedule=cosine",
+        "optim.warmup_steps=2", "data.val_split=", "--name", "resumed",
+    ]  # fmt: skip
+    script = _entry(tmp_path)
+    process = subprocess.Popen([sys.executable, str(script), *args], env=_env(), stderr=subprocess.DEVNULL)
+    last = runs / "resumed" / "last.pt"
+    deadline = time.time() + 240
+    step = 0
+    while time.time() < deadline and process.poll() is None:
+        if last.exists():
+            try:
+                step = torch.load(last, weights_only=True)["train_state"]["step"]
+            except Exception:  # being replaced right now
+                step = 0
+            if step >= 4:  # inside epoch 2
+                break
+        time.sleep(0.2)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    killed_at = torch.load(last, weights_only=True)["train_state"]
+    assert 4 <= killed_at["step"] < 9, "the run finished before it could be killed"
+    subprocess.run([sys.executable, str(script), *args, "--resume"], env=_env(), check=True, timeout=600)
+    final = torch.load(last, weights_only=True)
+    assert final["train_state"]["step"] == 9 and final["train_state"]["epoch"] == 3
+    rows = _rows(runs / "resumed")
+    assert [int(r["step"]) for r in rows] == [3, 6, 9]
+    cosine = OptimConfig(lr=1e-3, schedule="cosine", warmup_steps=2)
+    for row in rows:
+        assert math.isclose(float(row["lr"]), 1e-3 * lr_factor(int(row["step"]) - 1, 9, cosine), rel_tol=1e-6)
+    # The optimiser state went on counting too: Adam's step equals the run's step count.
+    adam_steps = {int(s["step"]) for s in final["optimizer"]["state"].values()}
+    assert adam_steps == {9}
+
+
+@pytest.mark.slow
+def test_two_process_gloo_ddp(fixture_data, tmp_path):
+    runs = tmp_path / "runs"
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+        str(_entry(tmp_path)), "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}",
+        "epochs=1", "batch_size=1", "--name", "ddp",
+    ]  # fmt: skip
+    result = subprocess.run(command, env=_env(), capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    # 4 images over 2 processes with batch 1: 2 steps per epoch, each seeing 2 images.
+    rows = _rows(runs / "ddp")
+    assert [int(r["step"]) for r in rows] == [2]
+    assert "val_auc_adds" in rows[0]
+    checkpoint = torch.load(runs / "ddp" / "last.pt", weights_only=True)
+    assert not any(k.startswith("module.") for k in checkpoint["model"])
+
+
+@pytest.mark.slow
+def test_overfit_tiny_dataset_reaches_adds_auc_80(fixture_data, tmp_path):
+    """4 images, 3 objects, no augmentation: the whole chain (matcher, losses, decoding, metric) learns."""
+    runs = tmp_path / "runs"
+    args = [
+        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=150",
+        "batch_size=2", "val_every=25", "model.group_detr=1", "optim.clip_max_norm=1.0", "--name", "overfit",
+    ]  # fmt: skip
+    subprocess.run([sys.executable, str(_entry(tmp_path)), *args], env=_env(), check=True, timeout=1200)
+    best = max(float(r["val_auc_adds"]) for r in _rows(runs / "overfit") if r.get("val_auc_adds"))
+    assert best > 80, best

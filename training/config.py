@@ -1,0 +1,242 @@
+"""Typed training configuration: YAML file + `key=value` overrides -> a frozen `TrainConfig`.
+
+Every section is a dataclass; unknown keys, in the file or in an override, raise `ConfigError` naming the
+dotted key, so a typo never trains silently with a default. Overrides use dotted paths into the YAML tree
+(`optim.lr=2e-4`, `model.group_detr=3`, `data.train_splits=[train_synt,train_pbr]`), their values parsed as
+YAML and then converted to the field's type. The `model` section is a `ModelConfig`: a `preset` name
+(default `tiny`) plus any of its fields, nested ones included (`model.encoder.depth=2`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from model.config import ModelConfig, preset
+from model.errors import ConfigError
+from training.losses import LossConfig
+from training.matcher import MatcherConfig
+
+INIT_KINDS = ("scratch", "caev2", "lwdetr", "checkpoint")
+SCHEDULES = ("constant", "cosine")
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """Where the weights start: scratch, a CAEv2 encoder, an official LW-DETR or one of our checkpoints."""
+
+    kind: str = "scratch"
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """A BOP dataset root, the splits to train and validate on, and which objects are classes."""
+
+    root: str = "data/ycbv"
+    train_splits: tuple[str, ...] = ("train_synt",)
+    val_split: str = ""  # empty: no validation (best.pt then follows the training loss)
+    objects: tuple[int, ...] = ()  # BOP object ids trained as classes 0..C-1; empty: all of the dataset
+    max_train_images: int = 0  # 0: all
+    max_val_images: int = 0
+    min_visib_fract: float = 0.1
+    num_points: int = 512
+    augment: bool = True
+    workers: int = 2
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """AdamW with LW-DETR's parameter groups and a constant or warm-up + cosine learning rate."""
+
+    lr: float = 1e-4
+    lr_encoder: float = 1.5e-4
+    layer_decay: float = 0.8  # ViT layer-wise decay: block i gets lr_encoder * decay^(depth - i)
+    component_decay: float = 0.7  # the ViT's lr is further multiplied by its square (LW-DETR)
+    decoder_lr_factor: float = 0.7
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    clip_max_norm: float = 0.1
+    schedule: str = "constant"
+    warmup_steps: int = 0
+    min_lr_ratio: float = 0.01  # cosine floor, as a fraction of each group's lr
+
+
+@dataclass(frozen=True)
+class EMAConfig:
+    enabled: bool = True
+    decay: float = 0.9997
+    tau: float = 0.0  # > 0: the decay ramps up as decay * (1 - exp(-updates / tau)), for short runs
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    name: str = "run"
+    runs_dir: str = "runs"
+    seed: int = 0
+    epochs: int = 1
+    batch_size: int = 4  # per process
+    accumulate: int = 1  # micro-batches per optimiser step
+    sizes: tuple[int, ...] = ()  # multi-scale square input sizes (multiples of 64); empty: the model's size
+    max_steps_per_epoch: int = 0  # 0: the whole dataset each epoch
+    amp: bool = True  # mixed precision, CUDA only
+    device: str = "auto"
+    sync_bn: bool = True  # under DDP on CUDA
+    val_every: int = 1  # epochs
+    checkpoint_every_steps: int = 0  # also write last.pt inside an epoch (0: at epoch ends only)
+    log_every: int = 10  # optimiser steps between TensorBoard points
+    model: ModelConfig = field(default_factory=ModelConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    ema: EMAConfig = field(default_factory=EMAConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    matcher: MatcherConfig = field(default_factory=MatcherConfig)
+
+    def __post_init__(self) -> None:
+        for side in self.sizes:
+            if side <= 0 or side % 64:
+                raise ConfigError(f"sizes: {side} is not a positive multiple of 64")
+        if self.init.kind not in INIT_KINDS:
+            raise ConfigError(f"init.kind: {self.init.kind!r} is not one of {', '.join(INIT_KINDS)}")
+        if self.init.kind != "scratch" and not self.init.path:
+            raise ConfigError(f"init.path is required for init.kind={self.init.kind}")
+        if self.optim.schedule not in SCHEDULES:
+            raise ConfigError(f"optim.schedule: {self.optim.schedule!r} is not one of {', '.join(SCHEDULES)}")
+        for name in ("epochs", "batch_size", "accumulate", "val_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        data = _plain(dataclasses.asdict(self))
+        data["model"] = self.model.to_dict()
+        return data
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> TrainConfig:
+    """Read a YAML file (or start from the defaults), apply `key=value` overrides, build the typed config."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"{path}: config file not found")
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as err:
+            raise ConfigError(f"{path}: not valid YAML ({err})") from err
+        if loaded is not None and not isinstance(loaded, dict):
+            raise ConfigError(f"{path}: the top level must be a mapping")
+        data = loaded or {}
+    for override in overrides:
+        apply_override(data, override)
+    return config_from_dict(data)
+
+
+def apply_override(data: dict[str, Any], override: str) -> None:
+    """Set `a.b.c=value` in a nested dict (the value parsed as YAML)."""
+    key, sep, text = override.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"override {override!r} is not of the form key=value")
+    parts = key.strip().split(".")
+    node = data
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {override!r}: {part} is not a section")
+    try:
+        node[parts[-1]] = yaml.safe_load(text) if text.strip() else ""
+    except yaml.YAMLError:
+        node[parts[-1]] = text
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainConfig:
+    return _build(TrainConfig, data, "")
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - fields)
+    if unknown:
+        raise ConfigError(f"unknown config key(s): {', '.join(prefix + k for k in unknown)}")
+    kwargs = {}
+    for name, value in data.items():
+        kwargs[name] = _convert(hints[name], value, f"{prefix}{name}")
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{prefix or 'config'}: {err}") from err
+
+
+def _convert(kind: Any, value: Any, key: str) -> Any:
+    if kind is ModelConfig:
+        return _model_config(value, key)
+    if dataclasses.is_dataclass(kind):
+        return _build(kind, value, key + ".")
+    origin = typing.get_origin(kind)
+    if origin is tuple:
+        args = typing.get_args(kind)
+        items = value if isinstance(value, list | tuple) else [value]
+        item_kind = args[0] if len(args) == 2 and args[1] is Ellipsis else None
+        if item_kind is None and len(items) != len(args):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {len(items)}")
+        return tuple(_convert(item_kind or args[i], v, key) for i, v in enumerate(items))
+    if origin in (typing.Union, types.UnionType):
+        return value
+    try:
+        if kind is bool:
+            if not isinstance(value, bool):
+                raise ValueError
+            return value
+        if kind is float:
+            return float(value)
+        if kind is int:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(value)
+        if kind is str:
+            return str(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key}: {value!r} is not a valid {kind.__name__}") from None
+    return value
+
+
+def _model_config(value: Any, key: str) -> ModelConfig:
+    if isinstance(value, ModelConfig):
+        return value
+    if not isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a mapping")
+    value = dict(value)
+    base = preset(str(value.pop("preset", "tiny"))).to_dict()
+    try:
+        return ModelConfig.from_dict(_deep_merge(base, value))
+    except ConfigError as err:
+        raise ConfigError(f"{key}: {err}") from err
+
+
+def _deep_merge(base: dict, changes: dict) -> dict:
+    merged = dict(base)
+    for k, v in changes.items():
+        merged[k] = (
+            _deep_merge(merged[k], v) if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+        )
+    return merged
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value

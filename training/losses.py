@@ -1,0 +1,218 @@
+"""The training objective: LW-DETR's detection losses plus the pose losses, on every decoder layer.
+
+For each output set (final layer, each auxiliary decoder layer, the two-stage encoder proposals) the queries
+are matched to the ground truth per Group-DETR group (`training.matcher`), then:
+
+* `class`  IA-BCE (LW-DETR): the target of a matched query is t = p^alpha IoU^(1-alpha), detached and
+  clamped at 0.01, and the loss is the BCE against t; unmatched queries get the focal-style negative weight
+  p^gamma. Written with log-sigmoid so large logits cannot overflow.
+* `box`    L1 of the cxcywh boxes; `giou` 1 - GIoU.
+* `center` 1 - OKS of the projected object centre (pose layers only, see `LossConfig.center_sigma`).
+* `depth`  smooth-L1 (beta 0.01) of the log canonical depth.
+* `adds`   ADD-S over the object's model points, in metres (see `LossConfig.adds_weight`).
+
+Every sum is divided by `num_boxes` = (#ground-truth objects in the batch) x group_detr, averaged over the
+distributed processes, as LW-DETR does; so the per-group losses are averaged, not summed. The encoder
+proposals have no pose heads and get the detection terms only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+
+from training.box_ops import cxcywh_to_xyxy, paired_generalized_iou, paired_iou
+from training.matcher import Assignment, HungarianMatcher
+
+DETECTION_TERMS = ("class", "box", "giou")
+POSE_TERMS = ("center", "depth", "adds")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights and shapes. A weight of 0 removes the term (and skips its computation)."""
+
+    class_weight: float = 1.0
+    box_weight: float = 5.0
+    giou_weight: float = 2.0
+    center_weight: float = 2.5
+    depth_weight: float = 15.0
+    # ADD-S is measured in metres. Typical errors during training are 0.005 - 0.1 m, so weight 30 puts the
+    # term at 0.15 - 3, the same order as the weighted box terms (5 x L1 of ~0.01 - 0.1 plus 2 x (1 - GIoU)),
+    # and the evaluation threshold 0.1 m (AUC) corresponds to a contribution of 3. In millimetres the term
+    # would dominate everything by 1000x; relative to the object diameter it would hide that a 1 cm error
+    # matters as much on a small object as on a large one, which is what ADD-S AUC measures.
+    adds_weight: float = 30.0
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    # OKS spread of the centre "keypoint", as a fraction of s = sqrt(w h) of the ground-truth box:
+    # loss = 1 - exp(-d^2 / (2 sigma^2 s^2)), d the centre error in pixels. COCO's keypoint spreads
+    # (k = 2 sigma_COCO) range 0.05 - 0.21; the object centre is a larger, less well-localised point than a
+    # joint, so we take the widest, 0.2: a centre error of 0.2 s costs 0.39, the gradient peaks there and
+    # stays useful up to ~0.6 s, beyond which the L1 centre term of the matcher keeps queries on target.
+    center_sigma: float = 0.2
+    depth_beta: float = 0.01
+    aux_loss: bool = True
+    enc_loss: bool = True
+
+    def weight(self, term: str) -> float:
+        return float(getattr(self, f"{term}_weight"))
+
+
+@dataclass
+class LossResult:
+    """The weighted total to back-propagate and the unweighted terms (`class`, `box_0`, `giou_enc`, ...)."""
+
+    total: torch.Tensor
+    terms: dict[str, torch.Tensor]
+
+
+def ia_bce_loss(
+    logits: torch.Tensor,
+    positive_index: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    positive_iou: torch.Tensor,
+    alpha: float,
+    gamma: float,
+) -> torch.Tensor:
+    """Sum of LW-DETR's IoU-aware BCE over all (image, query, class) logits.
+
+    positive_index = (image, query, class) of the matched pairs; positive_iou their IoU (detached).
+    """
+    prob = logits.sigmoid()
+    pos_weight = torch.zeros_like(logits)
+    neg_weight = prob.pow(gamma)
+    target = (prob[positive_index].detach().pow(alpha) * positive_iou.pow(1 - alpha)).clamp(min=0.01).detach()
+    pos_weight[positive_index] = target.to(pos_weight.dtype)
+    neg_weight[positive_index] = (1 - target).to(neg_weight.dtype)
+    # -w_pos log(p) - w_neg log(1 - p), with log(1 - p) = logsigmoid(x) - x.
+    loss = neg_weight * logits - F.logsigmoid(logits) * (pos_weight + neg_weight)
+    return loss.sum()
+
+
+def oks_center_loss(
+    pred_centers: torch.Tensor,
+    tgt_centers: torch.Tensor,
+    tgt_boxes: torch.Tensor,
+    sigma: float,
+    input_hw: tuple[int, int] | None,
+) -> torch.Tensor:
+    """Sum of 1 - OKS over matched pairs (normalised centres/boxes; distances in pixels if input_hw given)."""
+    scale = tgt_centers.new_tensor([1.0, 1.0] if input_hw is None else [input_hw[1], input_hw[0]])
+    d2 = ((pred_centers - tgt_centers) * scale).pow(2).sum(-1)
+    area = (tgt_boxes[:, 2] * scale[0]) * (tgt_boxes[:, 3] * scale[1])
+    return (1 - torch.exp(-d2 / (2 * sigma**2 * area.clamp(min=1e-12)))).sum()
+
+
+def adds_distance(
+    pred_R: torch.Tensor, pred_t: torch.Tensor, gt_R: torch.Tensor, gt_t: torch.Tensor, points: torch.Tensor
+) -> torch.Tensor:
+    """ADD-S per instance (n,): for each ground-truth model point, the distance to the nearest predicted one.
+
+    R (n, 3, 3), t (n, 3), points (n, P, 3) in the model frame (metres). The nearest neighbour is searched
+    without gradient (an (n, P, P) matrix) and the gradient flows through the chosen pairs only, which is the
+    gradient of the min, at P x 3 memory instead of P x P.
+    """
+    pred_points = points @ pred_R.transpose(-1, -2) + pred_t[:, None, :]
+    gt_points = points @ gt_R.transpose(-1, -2) + gt_t[:, None, :]
+    with torch.no_grad():
+        nearest = torch.cdist(gt_points.detach(), pred_points.detach()).argmin(-1)
+    matched = torch.gather(pred_points, 1, nearest[..., None].expand(-1, -1, 3))
+    return (matched - gt_points).norm(dim=-1).mean(-1)
+
+
+class SetCriterion(torch.nn.Module):
+    """`criterion(outputs, targets)` -> `LossResult`; outputs as documented in docs/architecture.md."""
+
+    def __init__(self, config: LossConfig, matcher: HungarianMatcher, num_queries: int) -> None:
+        super().__init__()
+        self.config = config
+        self.matcher = matcher
+        self.num_queries = num_queries
+
+    def forward(
+        self,
+        outputs: dict,
+        targets: list[dict[str, torch.Tensor]],
+        input_hw: tuple[int, int] | None = None,
+    ) -> LossResult:
+        num_total = outputs["pred_logits"].shape[1]
+        group_detr = max(1, num_total // self.num_queries)
+        num_boxes = self._num_boxes(targets, group_detr, outputs["pred_logits"].device)
+        terms: dict[str, torch.Tensor] = {}
+        sets: list[tuple[str, dict, bool]] = [("", outputs, True)]
+        if self.config.aux_loss:
+            sets += [(f"_{i}", aux, True) for i, aux in enumerate(outputs.get("aux_outputs", []))]
+        if self.config.enc_loss and "enc_outputs" in outputs:
+            sets.append(("_enc", outputs["enc_outputs"], False))
+        for suffix, out, with_pose in sets:
+            assignment = self.matcher(out, targets, group_detr)
+            losses = self._set_losses(out, targets, assignment, num_boxes, with_pose, input_hw)
+            terms.update({name + suffix: value for name, value in losses.items()})
+        total = sum(self.config.weight(name.split("_")[0]) * value for name, value in terms.items())
+        return LossResult(total=total, terms=terms)
+
+    @staticmethod
+    def _num_boxes(targets: list[dict], group_detr: int, device: torch.device) -> float:
+        count = torch.tensor(float(sum(len(t["labels"]) for t in targets) * group_detr), device=device)
+        if dist.is_available() and dist.is_initialized():
+            dist.all_reduce(count)
+            count = count / dist.get_world_size()
+        return max(float(count), 1.0)
+
+    def _set_losses(
+        self,
+        out: dict,
+        targets: list[dict[str, torch.Tensor]],
+        assignment: list[Assignment],
+        num_boxes: float,
+        with_pose: bool,
+        input_hw: tuple[int, int] | None,
+    ) -> dict[str, torch.Tensor]:
+        cfg = self.config
+        logits = out["pred_logits"].float()
+        device = logits.device
+        image_idx = torch.cat([torch.full_like(q, i) for i, (q, _) in enumerate(assignment)]).to(device)
+        query_idx = torch.cat([q for q, _ in assignment]).to(device)
+
+        def gather_targets(key: str) -> torch.Tensor:
+            pairs = zip(targets, assignment, strict=True)
+            return torch.cat([t[key][tgt.to(t[key].device)] for t, (_, tgt) in pairs])
+
+        tgt_boxes = gather_targets("boxes").to(device).float()
+        pred_boxes = out["pred_boxes"][image_idx, query_idx].float()
+        losses: dict[str, torch.Tensor] = {}
+        if cfg.class_weight:
+            labels = gather_targets("labels").to(device)
+            iou, _ = paired_iou(cxcywh_to_xyxy(pred_boxes.detach()), cxcywh_to_xyxy(tgt_boxes))
+            loss = ia_bce_loss(logits, (image_idx, query_idx, labels), iou, cfg.focal_alpha, cfg.focal_gamma)
+            losses["class"] = loss / num_boxes
+        if cfg.box_weight:
+            losses["box"] = F.l1_loss(pred_boxes, tgt_boxes, reduction="sum") / num_boxes
+        if cfg.giou_weight:
+            giou = paired_generalized_iou(cxcywh_to_xyxy(pred_boxes), cxcywh_to_xyxy(tgt_boxes))
+            losses["giou"] = (1 - giou).sum() / num_boxes
+        if not with_pose:
+            return losses
+        if cfg.center_weight:
+            pred_centers = out["pred_centers"][image_idx, query_idx].float()
+            tgt_centers = gather_targets("centers").to(device).float()
+            loss = oks_center_loss(pred_centers, tgt_centers, tgt_boxes, cfg.center_sigma, input_hw)
+            losses["center"] = loss / num_boxes
+        if cfg.depth_weight:
+            pred_depth = out["pred_log_depth"][image_idx, query_idx].float()
+            tgt_depth = gather_targets("log_depth").to(device).float()
+            loss = F.smooth_l1_loss(pred_depth, tgt_depth, beta=cfg.depth_beta, reduction="sum")
+            losses["depth"] = loss / num_boxes
+        if cfg.adds_weight:
+            distances = adds_distance(
+                out["pred_rotations"][image_idx, query_idx].float(),
+                out["pred_translations"][image_idx, query_idx].float(),
+                gather_targets("rotations").to(device).float(),
+                gather_targets("translations").to(device).float(),
+                gather_targets("points").to(device).float(),
+            )
+            losses["adds"] = distances.sum() / num_boxes
+        return losses
