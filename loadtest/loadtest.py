@@ -1,0 +1,222 @@
+"""Load test of a running service on 127.0.0.1, with the raw engine measured in the same run.
+
+    python loadtest/loadtest.py --url http://127.0.0.1:8000 --mode concurrency --concurrency 4 \
+        --duration 20 --model model.onnx
+    python loadtest/loadtest.py --url http://127.0.0.1:8000 --mode rate --rate 5 --duration 20
+
+Modes: `concurrency` keeps N requests in flight (closed loop); `rate` starts requests on a fixed schedule
+(open loop) and measures latency from the scheduled start, so a stalled server is not hidden (coordinated
+omission). Reports throughput, p50/p95/p99, errors by status and, with --model, the raw engine's throughput
+and latency on the same frame, so the service overhead is a ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+MAX_DURATION_S = 600.0
+LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1"}
+
+
+@dataclass
+class Report:
+    name: str
+    requests: int
+    duration_s: float
+    throughput_rps: float
+    p50_ms: float
+    p95_ms: float
+    p99_ms: float
+    mean_ms: float
+    errors_by_status: dict[str, int] = field(default_factory=dict)
+
+
+def summarise(
+    name: str, latencies_s: list[float], duration_s: float, errors: Counter | None = None
+) -> Report:
+    ms = np.asarray(latencies_s, dtype=np.float64) * 1e3
+    pct = np.percentile(ms, [50, 95, 99]) if len(ms) else [float("nan")] * 3
+    return Report(name, len(ms), duration_s, len(ms) / duration_s if duration_s > 0 else 0.0,
+                  float(pct[0]), float(pct[1]), float(pct[2]), float(ms.mean()) if len(ms) else float("nan"),
+                  {str(k): v for k, v in (errors or Counter()).items()})  # fmt: skip
+
+
+def synthetic_jpeg(height: int = 480, width: int = 640, seed: int = 0) -> bytes:
+    """A textured 640x480 frame (random blobs) so JPEG size and decode time are realistic."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    image = cv2.GaussianBlur(rng.integers(0, 255, (height, width, 3), dtype=np.uint8), (0, 0), 3)
+    for _ in range(12):
+        centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        colour = tuple(int(c) for c in rng.integers(0, 255, 3))
+        cv2.circle(image, centre, int(rng.integers(10, 80)), colour, -1)
+    return cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+
+
+def check_local(url: str) -> None:
+    host = urlparse(url).hostname
+    if host not in LOCAL_HOSTS:
+        raise SystemExit(f"loadtest: refusing {url}: only 127.0.0.1 / localhost may be load-tested")
+
+
+async def run_http(
+    url: str,
+    image: bytes,
+    intrinsics: tuple[float, float, float, float],
+    mode: str,
+    concurrency: int,
+    rate: float,
+    duration_s: float,
+    max_requests: int | None,
+    api_key: str | None = None,
+) -> Report:
+    import httpx
+
+    fields = dict(zip(("fx", "fy", "cx", "cy"), (repr(v) for v in intrinsics), strict=True))
+    headers = {"X-API-Key": api_key} if api_key else {}
+    latencies: list[float] = []
+    errors: Counter = Counter()
+    limits = httpx.Limits(
+        max_connections=max(concurrency, 64), max_keepalive_connections=max(concurrency, 64)
+    )
+    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60, limits=limits) as client:
+
+        async def one(scheduled: float) -> None:
+            try:
+                response = await client.post("/predict", files={"image": ("frame.jpg", image)}, data=fields)
+                status = response.status_code
+            except httpx.HTTPError as err:
+                status = type(err).__name__
+            if status == 200:
+                latencies.append(time.perf_counter() - scheduled)
+            else:
+                errors[status] += 1
+
+        started = time.perf_counter()
+        deadline = started + duration_s
+        budget = max_requests if max_requests is not None else 10**12
+        if mode == "concurrency":
+            issued = 0
+
+            async def worker() -> None:
+                nonlocal issued
+                while time.perf_counter() < deadline and issued < budget:
+                    issued += 1
+                    await one(time.perf_counter())
+
+            await asyncio.gather(*(worker() for _ in range(concurrency)))
+        else:
+            tasks = []
+            interval = 1.0 / rate
+            index = 0
+            while index < budget:
+                scheduled = started + index * interval
+                if scheduled >= deadline:
+                    break
+                await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
+                tasks.append(asyncio.create_task(one(scheduled)))
+                index += 1
+            await asyncio.gather(*tasks)
+        elapsed = time.perf_counter() - started
+    return summarise(f"http {mode}", latencies, elapsed, errors)
+
+
+def run_raw_engine(
+    model: Path, image: bytes, intrinsics: tuple[float, float, float, float], threads: int,
+    duration_s: float, max_requests: int | None,
+) -> Report:  # fmt: skip
+    """The same frame through decode-free engine calls only: the ceiling the service is compared with."""
+    from service.engine import load_engine
+    from service.preprocessing import decode_image, parse_intrinsics, prepare_frame
+
+    engine = load_engine(model, ["CUDAExecutionProvider", "CPUExecutionProvider"])
+    meta = engine.metadata
+    frame = prepare_frame(decode_image(image, 10**9), parse_intrinsics(*intrinsics), meta.input_hw,
+                          meta.image_mean, meta.image_std)  # fmt: skip
+    engine.warm_up(2)
+    latencies: list[float] = []
+    lock = threading.Lock()
+    budget = max_requests if max_requests is not None else 10**12
+    started = time.perf_counter()
+    deadline = started + duration_s
+
+    def worker() -> None:
+        while time.perf_counter() < deadline:
+            with lock:
+                if len(latencies) >= budget:
+                    return
+            t0 = time.perf_counter()
+            engine.run(frame.tensor, frame.intrinsics)
+            with lock:
+                latencies.append(time.perf_counter() - t0)
+
+    pool = [threading.Thread(target=worker) for _ in range(threads)]
+    for thread in pool:
+        thread.start()
+    for thread in pool:
+        thread.join()
+    return summarise(f"raw engine x{threads}", latencies, time.perf_counter() - started)
+
+
+def print_report(report: Report) -> None:
+    errors = ", ".join(f"{k}: {v}" for k, v in report.errors_by_status.items()) or "none"
+    print(f"{report.name:24s} n={report.requests:5d}  {report.throughput_rps:7.2f} req/s  "
+          f"p50 {report.p50_ms:7.1f} ms  p95 {report.p95_ms:7.1f} ms  p99 {report.p99_ms:7.1f} ms  "
+          f"errors: {errors}")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--url", default="http://127.0.0.1:8000")
+    parser.add_argument("--mode", choices=("concurrency", "rate"), default="concurrency")
+    parser.add_argument("--concurrency", type=int, default=4)
+    parser.add_argument("--rate", type=float, default=5.0, help="requests per second in rate mode")
+    parser.add_argument("--duration", type=float, default=20.0, help=f"seconds (at most {MAX_DURATION_S:g})")
+    parser.add_argument("--max-requests", type=int, help="stop after this many requests")
+    parser.add_argument("--image", type=Path, help="frame to send (default: a synthetic 640x480 JPEG)")
+    parser.add_argument("--intrinsics", default="600,600,320,240", help="fx,fy,cx,cy of the frame")
+    parser.add_argument("--model", type=Path, help="the served ONNX engine, for the raw-engine baseline")
+    parser.add_argument("--api-key")
+    parser.add_argument("--json", type=Path, help="also write the reports as JSON")
+    args = parser.parse_args(argv)
+    check_local(args.url)
+    if not 0 < args.duration <= MAX_DURATION_S:
+        parser.error(f"--duration must be in (0, {MAX_DURATION_S:g}]")
+    intrinsics = tuple(float(v) for v in args.intrinsics.split(","))
+    image = args.image.read_bytes() if args.image else synthetic_jpeg()
+    reports = [asyncio.run(run_http(args.url, image, intrinsics, args.mode, args.concurrency, args.rate,
+                                    args.duration, args.max_requests, args.api_key))]  # fmt: skip
+    if args.model:
+        threads = args.concurrency if args.mode == "concurrency" else 1
+        reports.append(
+            run_raw_engine(args.model, image, intrinsics, threads, args.duration, args.max_requests)
+        )
+    for report in reports:
+        print_report(report)
+    if len(reports) == 2 and reports[1].throughput_rps > 0:
+        http, raw = reports
+        print(f"service/raw throughput ratio {http.throughput_rps / raw.throughput_rps:.3f}, "
+              f"p50 overhead {http.p50_ms - raw.p50_ms:+.1f} ms")  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps([asdict(r) for r in reports], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

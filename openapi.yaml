@@ -1,0 +1,868 @@
+components:
+  schemas:
+    Detection:
+      properties:
+        box_xyxy:
+          description: Axis-aligned box (x_min, y_min, x_max, y_max) in pixels of the original image.
+          items:
+            type: number
+          maxItems: 4
+          minItems: 4
+          title: Box Xyxy
+          type: array
+        center_px:
+          description: The object origin projected into the original image with the request's K, (u, v)
+            in pixels.
+          items:
+            type: number
+          maxItems: 2
+          minItems: 2
+          title: Center Px
+          type: array
+        class_id:
+          description: Class index into the model's class list (0-based).
+          title: Class Id
+          type: integer
+        depth_m:
+          description: Depth of the object origin along the optical axis (t_z), in metres.
+          title: Depth M
+          type: number
+        label:
+          description: Class name.
+          title: Label
+          type: string
+        quaternion_xyzw:
+          description: The same rotation as a unit quaternion in (x, y, z, w) order, scalar last, w >=
+            0.
+          items:
+            type: number
+          maxItems: 4
+          minItems: 4
+          title: Quaternion Xyzw
+          type: array
+        rotation:
+          description: 'Rotation matrix R (3x3, row-major: a list of 3 rows) mapping object-model coordinates
+            to the OpenCV camera frame (x right, y down, z forward), BOP''s cam_R_m2c.'
+          items:
+            items:
+              type: number
+            type: array
+          title: Rotation
+          type: array
+        score:
+          description: Detection confidence in [0, 1] (sigmoid of the class logit).
+          title: Score
+          type: number
+        translation_m:
+          description: Translation t of the object-model origin in the OpenCV camera frame, in metres.
+          items:
+            type: number
+          maxItems: 3
+          minItems: 3
+          title: Translation M
+          type: array
+      required:
+      - class_id
+      - label
+      - score
+      - box_xyxy
+      - rotation
+      - quaternion_xyzw
+      - translation_m
+      - center_px
+      - depth_m
+      title: Detection
+      type: object
+    ErrorResponse:
+      properties:
+        error:
+          description: What was wrong, in one line.
+          title: Error
+          type: string
+        field:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: The request field at fault, when there is one.
+          title: Field
+        request_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Request Id
+      required:
+      - error
+      title: ErrorResponse
+      type: object
+    ImageSize:
+      properties:
+        height:
+          description: Original image height in pixels.
+          title: Height
+          type: integer
+        width:
+          description: Original image width in pixels.
+          title: Width
+          type: integer
+      required:
+      - width
+      - height
+      title: ImageSize
+      type: object
+    ModelInfo:
+      properties:
+        batch_max_size:
+          title: Batch Max Size
+          type: integer
+        class_names:
+          items:
+            type: string
+          title: Class Names
+          type: array
+        format_version:
+          title: Format Version
+          type: string
+        input_height:
+          description: Network input height in pixels.
+          title: Input Height
+          type: integer
+        input_width:
+          description: Network input width in pixels.
+          title: Input Width
+          type: integer
+        max_concurrency:
+          title: Max Concurrency
+          type: integer
+        model_name:
+          title: Model Name
+          type: string
+        model_version:
+          title: Model Version
+          type: string
+        num_select:
+          description: Detections the engine returns per image before thresholding.
+          title: Num Select
+          type: integer
+        onnxruntime_version:
+          title: Onnxruntime Version
+          type: string
+        providers:
+          description: onnxruntime execution providers in use, in priority order.
+          items:
+            type: string
+          title: Providers
+          type: array
+        service_version:
+          title: Service Version
+          type: string
+      required:
+      - model_name
+      - model_version
+      - format_version
+      - class_names
+      - input_height
+      - input_width
+      - num_select
+      - providers
+      - onnxruntime_version
+      - service_version
+      - batch_max_size
+      - max_concurrency
+      title: ModelInfo
+      type: object
+    ModelMetadata:
+      properties:
+        inputs:
+          items:
+            $ref: '#/components/schemas/TensorMetadata'
+          title: Inputs
+          type: array
+        name:
+          title: Name
+          type: string
+        outputs:
+          items:
+            $ref: '#/components/schemas/TensorMetadata'
+          title: Outputs
+          type: array
+        platform:
+          title: Platform
+          type: string
+        versions:
+          items:
+            type: string
+          title: Versions
+          type: array
+      required:
+      - name
+      - versions
+      - platform
+      - inputs
+      - outputs
+      title: ModelMetadata
+      type: object
+    PredictResponse:
+      properties:
+        camera_frame:
+          default: opencv_camera
+          description: 'Frame of all poses: OpenCV camera (x right, y down, z forward).'
+          title: Camera Frame
+          type: string
+        detections:
+          description: Objects above the score threshold, best first.
+          items:
+            $ref: '#/components/schemas/Detection'
+          title: Detections
+          type: array
+        image:
+          $ref: '#/components/schemas/ImageSize'
+        model_name:
+          title: Model Name
+          type: string
+        model_version:
+          title: Model Version
+          type: string
+        request_id:
+          description: Identifier of this request (echoes X-Request-ID when given).
+          title: Request Id
+          type: string
+        timings:
+          $ref: '#/components/schemas/Timings'
+      required:
+      - request_id
+      - model_name
+      - model_version
+      - image
+      - timings
+      - detections
+      title: PredictResponse
+      type: object
+    ProbeResponse:
+      properties:
+        status:
+          description: '''ok'' when alive/ready, else the reason.'
+          title: Status
+          type: string
+      required:
+      - status
+      title: ProbeResponse
+      type: object
+    ServerMetadata:
+      properties:
+        extensions:
+          items:
+            type: string
+          title: Extensions
+          type: array
+        name:
+          title: Name
+          type: string
+        version:
+          title: Version
+          type: string
+      required:
+      - name
+      - version
+      - extensions
+      title: ServerMetadata
+      type: object
+    TensorMetadata:
+      properties:
+        datatype:
+          title: Datatype
+          type: string
+        name:
+          title: Name
+          type: string
+        shape:
+          description: Dimensions; -1 marks a variable one.
+          items:
+            type: integer
+          title: Shape
+          type: array
+      required:
+      - name
+      - datatype
+      - shape
+      title: TensorMetadata
+      type: object
+    Timings:
+      properties:
+        decode_ms:
+          description: Image decoding, milliseconds.
+          title: Decode Ms
+          type: number
+        inference_ms:
+          description: The engine call, milliseconds.
+          title: Inference Ms
+          type: number
+        postprocess_ms:
+          description: Thresholding and mapping back to the image, milliseconds.
+          title: Postprocess Ms
+          type: number
+        preprocess_ms:
+          description: Letterbox and normalisation, milliseconds.
+          title: Preprocess Ms
+          type: number
+        queue_ms:
+          description: Waiting for the engine (queue and micro-batch), milliseconds.
+          title: Queue Ms
+          type: number
+        total_ms:
+          description: Whole request inside the server, milliseconds.
+          title: Total Ms
+          type: number
+      required:
+      - decode_ms
+      - preprocess_ms
+      - queue_ms
+      - inference_ms
+      - postprocess_ms
+      - total_ms
+      title: Timings
+      type: object
+  securitySchemes:
+    APIKeyHeader:
+      in: header
+      name: X-API-Key
+      type: apiKey
+info:
+  description: 6DoF object pose estimation from one RGB frame and its camera intrinsics. Poses are in
+    the OpenCV camera frame (x right, y down, z forward), translations in metres, quaternions (x, y, z,
+    w).
+  title: TinyDETR-Pose
+  version: 0.1.0
+openapi: 3.1.0
+paths:
+  /healthz:
+    get:
+      operationId: healthz_healthz_get
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ProbeResponse'
+          description: Successful Response
+      summary: Liveness
+  /metrics:
+    get:
+      operationId: metrics_metrics_get
+      responses:
+        '200':
+          content:
+            text/plain:
+              schema:
+                type: string
+          description: Successful Response
+      summary: Prometheus metrics
+  /predict:
+    post:
+      operationId: predict_predict_post
+      requestBody:
+        content:
+          application/json:
+            schema:
+              additionalProperties: false
+              description: The application/json form of /predict, for clients that cannot send multipart.
+              properties:
+                K:
+                  anyOf:
+                  - items:
+                      items:
+                        type: number
+                      type: array
+                    type: array
+                  - type: 'null'
+                  description: Intrinsics as a 3x3 row-major array (pixels).
+                  title: K
+                classes:
+                  anyOf:
+                  - items:
+                      anyOf:
+                      - type: string
+                      - type: integer
+                    type: array
+                  - type: 'null'
+                  description: Keep only these class names or ids.
+                  title: Classes
+                cx:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Principal point x in pixels of the original image.
+                  title: Cx
+                cy:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Principal point y in pixels of the original image.
+                  title: Cy
+                fx:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Focal length x in pixels of the original image.
+                  title: Fx
+                fy:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Focal length y in pixels of the original image.
+                  title: Fy
+                image_base64:
+                  description: The encoded image (JPEG, PNG, BMP or WebP) in base64.
+                  title: Image Base64
+                  type: string
+                max_detections:
+                  anyOf:
+                  - type: integer
+                  - type: 'null'
+                  description: Keep at most this many detections.
+                  title: Max Detections
+                score_threshold:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Keep detections with score >= this (0..1).
+                  title: Score Threshold
+              required:
+              - image_base64
+              title: PredictJSONRequest
+              type: object
+          multipart/form-data:
+            schema:
+              properties:
+                K:
+                  description: 'Instead of fx..cy: 3x3 row-major JSON array, pixels.'
+                  type: string
+                classes:
+                  description: Comma-separated class names/ids, or a JSON list.
+                  type: string
+                cx:
+                  description: Principal point x, pixels of the original image.
+                  type: string
+                cy:
+                  description: Principal point y, pixels of the original image.
+                  type: string
+                fx:
+                  description: Focal length x, pixels of the original image.
+                  type: string
+                fy:
+                  description: Focal length y, pixels of the original image.
+                  type: string
+                image:
+                  description: JPEG, PNG, BMP or WebP file.
+                  format: binary
+                  type: string
+                max_detections:
+                  description: Keep at most this many (integer >= 1).
+                  type: string
+                score_threshold:
+                  description: Keep detections with score >= this (0..1).
+                  type: string
+              required:
+              - image
+              type: object
+        required: true
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/PredictResponse'
+          description: Successful Response
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unauthorized
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unprocessable Entity
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Service Unavailable
+      security:
+      - APIKeyHeader: []
+      summary: Detect objects and estimate their 6DoF poses
+  /predict/visualize:
+    post:
+      operationId: predict_visualize_predict_visualize_post
+      requestBody:
+        content:
+          application/json:
+            schema:
+              additionalProperties: false
+              description: The application/json form of /predict, for clients that cannot send multipart.
+              properties:
+                K:
+                  anyOf:
+                  - items:
+                      items:
+                        type: number
+                      type: array
+                    type: array
+                  - type: 'null'
+                  description: Intrinsics as a 3x3 row-major array (pixels).
+                  title: K
+                classes:
+                  anyOf:
+                  - items:
+                      anyOf:
+                      - type: string
+                      - type: integer
+                    type: array
+                  - type: 'null'
+                  description: Keep only these class names or ids.
+                  title: Classes
+                cx:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Principal point x in pixels of the original image.
+                  title: Cx
+                cy:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Principal point y in pixels of the original image.
+                  title: Cy
+                fx:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Focal length x in pixels of the original image.
+                  title: Fx
+                fy:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Focal length y in pixels of the original image.
+                  title: Fy
+                image_base64:
+                  description: The encoded image (JPEG, PNG, BMP or WebP) in base64.
+                  title: Image Base64
+                  type: string
+                max_detections:
+                  anyOf:
+                  - type: integer
+                  - type: 'null'
+                  description: Keep at most this many detections.
+                  title: Max Detections
+                score_threshold:
+                  anyOf:
+                  - type: number
+                  - type: 'null'
+                  description: Keep detections with score >= this (0..1).
+                  title: Score Threshold
+              required:
+              - image_base64
+              title: PredictJSONRequest
+              type: object
+          multipart/form-data:
+            schema:
+              properties:
+                K:
+                  description: 'Instead of fx..cy: 3x3 row-major JSON array, pixels.'
+                  type: string
+                classes:
+                  description: Comma-separated class names/ids, or a JSON list.
+                  type: string
+                cx:
+                  description: Principal point x, pixels of the original image.
+                  type: string
+                cy:
+                  description: Principal point y, pixels of the original image.
+                  type: string
+                fx:
+                  description: Focal length x, pixels of the original image.
+                  type: string
+                fy:
+                  description: Focal length y, pixels of the original image.
+                  type: string
+                image:
+                  description: JPEG, PNG, BMP or WebP file.
+                  format: binary
+                  type: string
+                max_detections:
+                  description: Keep at most this many (integer >= 1).
+                  type: string
+                score_threshold:
+                  description: Keep detections with score >= this (0..1).
+                  type: string
+              required:
+              - image
+              type: object
+        required: true
+      responses:
+        '200':
+          content:
+            image/jpeg:
+              schema:
+                format: binary
+                type: string
+          description: Successful Response
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unauthorized
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unprocessable Entity
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Service Unavailable
+      security:
+      - APIKeyHeader: []
+      summary: The frame as JPEG with each object's 3D box and axes drawn
+  /readyz:
+    get:
+      operationId: readyz_readyz_get
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ProbeResponse'
+          description: Successful Response
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ProbeResponse'
+          description: Service Unavailable
+      summary: 'Readiness: engine loaded and warmed up'
+  /v1/model:
+    get:
+      operationId: model_info_v1_model_get
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelInfo'
+          description: Successful Response
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unauthorized
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Service Unavailable
+      security:
+      - APIKeyHeader: []
+      summary: Model Info
+  /v2:
+    get:
+      operationId: v2_server_v2_get
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ServerMetadata'
+          description: Successful Response
+      summary: V2 Server
+      tags:
+      - kserve-v2
+  /v2/health/live:
+    get:
+      operationId: v2_live_v2_health_live_get
+      responses:
+        '200':
+          description: 'True'
+        '400':
+          description: 'False'
+      summary: V2 Live
+      tags:
+      - kserve-v2
+  /v2/health/ready:
+    get:
+      operationId: v2_ready_v2_health_ready_get
+      responses:
+        '200':
+          description: 'True'
+        '400':
+          description: 'False'
+      summary: V2 Ready
+      tags:
+      - kserve-v2
+  /v2/models/{model_name}:
+    get:
+      operationId: v2_model_v2_models__model_name__get
+      parameters:
+      - in: path
+        name: model_name
+        required: true
+        schema:
+          title: Model Name
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelMetadata'
+          description: Successful Response
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Not Found
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unprocessable Entity
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Service Unavailable
+      security:
+      - APIKeyHeader: []
+      summary: V2 Model
+      tags:
+      - kserve-v2
+  /v2/models/{model_name}/ready:
+    get:
+      operationId: v2_model_ready_v2_models__model_name__ready_get
+      parameters:
+      - in: path
+        name: model_name
+        required: true
+        schema:
+          title: Model Name
+          type: string
+      responses:
+        '200':
+          description: 'True'
+        '400':
+          description: 'False'
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unprocessable Entity
+      summary: V2 Model Ready
+      tags:
+      - kserve-v2
+  /v2/models/{model_name}/versions/{model_version}:
+    get:
+      operationId: v2_model_version_v2_models__model_name__versions__model_version__get
+      parameters:
+      - in: path
+        name: model_name
+        required: true
+        schema:
+          title: Model Name
+          type: string
+      - in: path
+        name: model_version
+        required: true
+        schema:
+          title: Model Version
+          type: string
+      responses:
+        '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelMetadata'
+          description: Successful Response
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Not Found
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Unprocessable Entity
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Service Unavailable
+      security:
+      - APIKeyHeader: []
+      summary: V2 Model Version
+      tags:
+      - kserve-v2

@@ -1,0 +1,166 @@
+"""Bounded, off-event-loop engine calls with admission control and optional dynamic micro-batching.
+
+Admission: at most `max_concurrency + queue_size` requests are inside the pipeline; the next one gets an
+`OverloadedError` (-> 503 with Retry-After) at once, so latency stays bounded under overload instead of
+growing with an unbounded queue. Engine calls run in a dedicated thread pool of `max_concurrency` threads
+(onnxruntime releases the GIL). With `batch_max_size > 1`, requests waiting for the engine are merged into
+one call of up to N images, waiting at most T ms for the batch to fill (Triton's max_queue_delay).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.engine import Engine, EngineOutputs
+from service.errors import OverloadedError
+from service.metrics import ServiceMetrics
+
+
+@dataclass(frozen=True)
+class EngineResult:
+    outputs: EngineOutputs  # this request's slice, batch dimension 1
+    queue_ms: float
+    inference_ms: float
+    batch_size: int
+
+
+@dataclass
+class _Pending:
+    images: np.ndarray
+    intrinsics: np.ndarray
+    future: asyncio.Future
+    enqueued: float
+
+
+class InferenceScheduler:
+    def __init__(
+        self,
+        engine: Engine,
+        metrics: ServiceMetrics,
+        max_concurrency: int = 1,
+        queue_size: int = 16,
+        batch_max_size: int = 1,
+        batch_timeout_ms: float = 2.0,
+        retry_after_s: int = 1,
+    ) -> None:
+        self.engine = engine
+        self.metrics = metrics
+        self.capacity = max_concurrency + queue_size
+        self.batch_max_size = batch_max_size
+        self.batch_timeout_s = batch_timeout_ms / 1e3
+        self.retry_after_s = retry_after_s
+        self.max_concurrency = max_concurrency
+        self._admitted = 0
+        self._waiting = 0
+        self._executor = ThreadPoolExecutor(max_workers=max_concurrency, thread_name_prefix="tinypose-engine")
+        self._slots: asyncio.Semaphore | None = None
+        self._queue: asyncio.Queue[_Pending] | None = None
+        self._batchers: list[asyncio.Task] = []
+
+    async def start(self) -> None:
+        """Create the loop-bound primitives (and the batching tasks) inside the running event loop."""
+        self._slots = asyncio.Semaphore(self.max_concurrency)
+        if self.batch_max_size > 1:
+            self._queue = asyncio.Queue()
+            self._batchers = [asyncio.create_task(self._batch_loop()) for _ in range(self.max_concurrency)]
+
+    async def stop(self) -> None:
+        for task in self._batchers:
+            task.cancel()
+        for task in self._batchers:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        self._executor.shutdown(wait=False, cancel_futures=True)
+
+    @contextlib.asynccontextmanager
+    async def admission(self) -> AsyncIterator[None]:
+        """Hold a place in the pipeline for a whole request, or raise OverloadedError when it is full."""
+        if self._admitted >= self.capacity:
+            self.metrics.rejected.inc()
+            raise OverloadedError(self.retry_after_s)
+        self._admitted += 1
+        try:
+            yield
+        finally:
+            self._admitted -= 1
+
+    async def infer(self, images: np.ndarray, intrinsics: np.ndarray) -> EngineResult:
+        """Run one image (batch 1) through the engine, directly or inside a micro-batch."""
+        if self._slots is None:
+            raise RuntimeError("InferenceScheduler.start() was not awaited")
+        enqueued = time.perf_counter()
+        self._set_waiting(+1)
+        if self._queue is not None:
+            future = asyncio.get_running_loop().create_future()
+            await self._queue.put(_Pending(images, intrinsics, future, enqueued))
+            return await future
+        try:
+            await self._slots.acquire()
+        finally:
+            self._set_waiting(-1)
+        try:
+            started = time.perf_counter()
+            outputs = await asyncio.get_running_loop().run_in_executor(
+                self._executor, self.engine.run, images, intrinsics
+            )
+        finally:
+            self._slots.release()
+        finished = time.perf_counter()
+        self.metrics.engine_executions.inc()
+        self.metrics.engine_inferences.inc()
+        return EngineResult(outputs, (started - enqueued) * 1e3, (finished - started) * 1e3, 1)
+
+    def _set_waiting(self, delta: int) -> None:
+        self._waiting += delta
+        self.metrics.queue_depth.set(self._waiting)
+
+    async def _batch_loop(self) -> None:
+        assert self._queue is not None and self._slots is not None
+        loop = asyncio.get_running_loop()
+        while True:
+            first = await self._queue.get()
+            batch = [first]
+            deadline = time.perf_counter() + self.batch_timeout_s
+            while len(batch) < self.batch_max_size:
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    break
+                try:
+                    batch.append(await asyncio.wait_for(self._queue.get(), remaining))
+                except TimeoutError:
+                    break
+            batch = [item for item in batch if not item.future.done()]
+            if not batch:
+                continue
+            self._set_waiting(-len(batch))
+            images = np.concatenate([item.images for item in batch])
+            intrinsics = np.concatenate([item.intrinsics for item in batch])
+            started = time.perf_counter()
+            try:
+                async with self._slots:
+                    outputs = await loop.run_in_executor(self._executor, self.engine.run, images, intrinsics)
+            except Exception as err:  # hand the failure to every waiting request
+                for item in batch:
+                    if not item.future.done():
+                        item.future.set_exception(err)
+                continue
+            finished = time.perf_counter()
+            self.metrics.engine_executions.inc()
+            self.metrics.engine_inferences.inc(len(batch))
+            for index, item in enumerate(batch):
+                if not item.future.done():
+                    item.future.set_result(
+                        EngineResult(
+                            outputs.item(index),
+                            (started - item.enqueued) * 1e3,
+                            (finished - started) * 1e3,
+                            len(batch),
+                        )
+                    )

@@ -1,0 +1,156 @@
+"""Sub-commands of the service room: serve, predict, openapi.
+
+Arguments are declared with argparse only; FastAPI, uvicorn and onnxruntime are imported inside `run`, and
+nothing here ever imports torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from model.errors import ConfigError, TinyPoseError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    serve = subparsers.add_parser("serve", help="serve an exported ONNX engine over HTTP")
+    serve.add_argument("--model", type=Path, help="ONNX engine (default: $TINYPOSE_MODEL_PATH)")
+    serve.add_argument("--host", help="bind address (default 127.0.0.1, $TINYPOSE_HOST)")
+    serve.add_argument("--port", type=int, help="port (default 8000, $TINYPOSE_PORT)")
+    serve.add_argument("--providers", help="comma-separated onnxruntime providers, in priority order")
+    serve.add_argument("--intra-op-threads", type=int, help="onnxruntime intra-op threads (0 = per core)")
+    serve.add_argument("--api-key", help="require this X-API-Key (prefer $TINYPOSE_API_KEY)")
+    serve.add_argument("--max-body-bytes", type=int)
+    serve.add_argument("--max-pixels", type=int)
+    serve.add_argument("--max-concurrency", type=int, help="engine calls at once")
+    serve.add_argument("--queue-size", type=int, help="waiting requests before answering 503")
+    serve.add_argument("--batch-max-size", type=int, help="micro-batching: requests per engine call")
+    serve.add_argument("--batch-timeout-ms", type=float, help="micro-batching: wait for a batch to fill")
+    serve.add_argument("--log-level", default="info")
+    serve.set_defaults(run=run_serve)
+
+    predict = subparsers.add_parser("predict", help="poses for one image, via a server or a local engine")
+    predict.add_argument("image", type=Path)
+    predict.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels of the image")
+    source = predict.add_mutually_exclusive_group(required=True)
+    source.add_argument("--server", help="base URL of a running service, e.g. http://127.0.0.1:8000")
+    source.add_argument("--model", type=Path, help="run this ONNX engine in-process instead")
+    predict.add_argument("--api-key", help="X-API-Key for --server")
+    predict.add_argument("--score-threshold", type=float)
+    predict.add_argument("--max-detections", type=int)
+    predict.add_argument("--annotate", type=Path, help="also write the frame with 3D boxes as JPEG")
+    predict.set_defaults(run=run_predict)
+
+    openapi = subparsers.add_parser("openapi", help="write the OpenAPI spec generated from the app")
+    openapi.add_argument("--output", type=Path, default=Path("openapi.yaml"))
+    openapi.set_defaults(run=run_openapi)
+
+
+def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSettings, imported lazily
+    from service.settings import load_settings
+
+    return load_settings(
+        model_path=args.model,
+        host=args.host,
+        port=args.port,
+        providers=args.providers,
+        intra_op_threads=args.intra_op_threads,
+        api_key=args.api_key,
+        max_body_bytes=args.max_body_bytes,
+        max_pixels=args.max_pixels,
+        max_concurrency=args.max_concurrency,
+        queue_size=args.queue_size,
+        batch_max_size=args.batch_max_size,
+        batch_timeout_ms=args.batch_timeout_ms,
+    )
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    """Load the engine first (a bad model fails here in one line), then hand the app to uvicorn."""
+    import uvicorn
+
+    from service.app import create_app
+    from service.engine import load_engine
+
+    settings = _settings_from_args(args)
+    if settings.model_path is None:
+        raise ConfigError("--model: no model given (or set TINYPOSE_MODEL_PATH)")
+    engine = load_engine(settings.model_path, settings.providers, settings.intra_op_threads)
+    print(
+        f"tinypose serve: {engine.metadata.model_name} {engine.metadata.model_version} "
+        f"on {engine.providers}, http://{settings.host}:{settings.port}",
+        file=sys.stderr,
+    )
+    uvicorn.run(
+        create_app(settings, engine),
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        timeout_graceful_shutdown=10,
+    )
+    return 0
+
+
+def parse_intrinsics_flag(text: str) -> tuple[float, float, float, float]:
+    parts = [part.strip() for part in text.split(",")]
+    try:
+        values = tuple(float(part) for part in parts)
+    except ValueError:
+        raise ConfigError(f"--intrinsics: expected fx,fy,cx,cy numbers, got {text!r}") from None
+    if len(values) != 4:
+        raise ConfigError(f"--intrinsics: expected 4 values fx,fy,cx,cy, got {len(values)}")
+    return values  # type: ignore[return-value]
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    """Print the response JSON; with --annotate also write the drawn frame."""
+    fx, fy, cx, cy = parse_intrinsics_flag(args.intrinsics)
+    if not args.image.is_file():
+        raise TinyPoseError(f"{args.image}: image file not found")
+    image_bytes = args.image.read_bytes()
+    if args.server:
+        from service.client import TinyPoseClient
+
+        with TinyPoseClient(args.server, api_key=args.api_key) as client:
+            request = (image_bytes, (fx, fy, cx, cy), args.score_threshold, args.max_detections)
+            result = client.predict(*request)
+            jpeg = client.visualize(*request) if args.annotate else None
+    else:
+        from service.engine import load_engine
+        from service.pipeline import LocalPredictor, parse_options
+        from service.preprocessing import decode_image, parse_intrinsics
+        from service.visualize import render_detections
+
+        engine = load_engine(args.model, ["CUDAExecutionProvider", "CPUExecutionProvider"])
+        K = parse_intrinsics(fx, fy, cx, cy)
+        options = parse_options(args.score_threshold, args.max_detections, None, engine.metadata.class_names)
+        result = LocalPredictor(engine).predict(image_bytes, K, options)
+        jpeg = (
+            render_detections(decode_image(image_bytes, 10**9), result.detections, K)
+            if args.annotate
+            else None
+        )
+    print(result.model_dump_json(indent=2))
+    if jpeg is not None:
+        args.annotate.parent.mkdir(parents=True, exist_ok=True)
+        args.annotate.write_bytes(jpeg)
+        print(f"tinypose predict: wrote {args.annotate}", file=sys.stderr)
+    return 0
+
+
+def openapi_yaml() -> str:
+    """The app's OpenAPI spec as deterministic YAML (what `openapi.yaml` must equal)."""
+    import yaml
+
+    from service.app import create_app
+    from service.settings import ServiceSettings
+
+    spec = create_app(ServiceSettings(model_path=None)).openapi()
+    return yaml.safe_dump(spec, sort_keys=True, allow_unicode=True, width=100)
+
+
+def run_openapi(args: argparse.Namespace) -> int:
+    args.output.write_text(openapi_yaml(), encoding="utf-8")
+    print(f"tinypose openapi: wrote {args.output}", file=sys.stderr)
+    return 0

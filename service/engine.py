@@ -1,0 +1,173 @@
+"""The onnxruntime session behind the service: loads an exported engine, reads its metadata, warms it up.
+
+A missing, corrupt or foreign file becomes one `CheckpointError` naming the file, so start-up fails with a
+single clear line instead of an onnxruntime traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model.errors import CheckpointError
+
+FORMAT_VERSION = "1"
+INPUT_NAMES = ("images", "intrinsics")
+OUTPUT_NAMES = ("scores", "labels", "boxes", "rotations", "translations")
+
+
+@dataclass(frozen=True)
+class EngineMetadata:
+    """What `tinypose export` writes into the ONNX metadata_props (docs/architecture.md)."""
+
+    model_name: str
+    model_version: str
+    class_names: tuple[str, ...]
+    input_hw: tuple[int, int]
+    image_mean: tuple[float, float, float]
+    image_std: tuple[float, float, float]
+    num_select: int
+    pad_rgb: tuple[int, int, int]
+    config: dict
+
+
+@dataclass(frozen=True)
+class EngineOutputs:
+    """One engine call's outputs, batch first: scores (N, k), labels (N, k), boxes (N, k, 4) xyxy in
+    network-input pixels, rotations (N, k, 3, 3), translations (N, k, 3) metres."""
+
+    scores: np.ndarray
+    labels: np.ndarray
+    boxes: np.ndarray
+    rotations: np.ndarray
+    translations: np.ndarray
+
+    def item(self, index: int) -> EngineOutputs:
+        return EngineOutputs(*(array[index : index + 1] for array in self.as_tuple()))
+
+    def as_tuple(self) -> tuple[np.ndarray, ...]:
+        return (self.scores, self.labels, self.boxes, self.rotations, self.translations)
+
+
+def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
+    """Validate and decode the `tinypose.*` metadata; anything missing means a foreign model."""
+    if "tinypose.format_version" not in props:
+        raise CheckpointError(path, "not a TinyDETR-Pose engine (no tinypose.format_version metadata)")
+    if props["tinypose.format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            path, f"engine format_version {props['tinypose.format_version']!r}, expected {FORMAT_VERSION!r}"
+        )
+
+    def field(key: str) -> str:
+        full = f"tinypose.{key}"
+        if full not in props:
+            raise CheckpointError(path, f"metadata {full} is missing")
+        return props[full]
+
+    def json_field(key: str) -> object:
+        try:
+            return json.loads(field(key))
+        except json.JSONDecodeError as err:
+            raise CheckpointError(path, f"metadata tinypose.{key} is not JSON: {err}") from None
+
+    try:
+        class_names = tuple(str(name) for name in json_field("class_names"))
+        mean = tuple(float(v) for v in json_field("image_mean"))
+        std = tuple(float(v) for v in json_field("image_std"))
+        pad = tuple(int(v) for v in json_field("pad_rgb"))
+        input_hw = (int(field("input_height")), int(field("input_width")))
+        num_select = int(field("num_select"))
+    except (TypeError, ValueError) as err:
+        raise CheckpointError(path, f"malformed tinypose metadata: {err}") from None
+    if len(mean) != 3 or len(std) != 3 or len(pad) != 3 or min(std) <= 0:
+        raise CheckpointError(path, "metadata image_mean / image_std / pad_rgb must be 3 values (std > 0)")
+    if not class_names or min(input_hw) <= 0 or num_select <= 0:
+        raise CheckpointError(path, "metadata class_names, input size and num_select must be non-empty")
+    config_text = props.get("tinypose.config", "{}")
+    try:
+        config = json.loads(config_text)
+    except json.JSONDecodeError:
+        config = {}
+    return EngineMetadata(
+        model_name=props.get("tinypose.model_name", Path(str(path)).stem),
+        model_version=props.get("tinypose.model_version", "0"),
+        class_names=class_names,
+        input_hw=input_hw,
+        image_mean=mean,  # type: ignore[arg-type]
+        image_std=std,  # type: ignore[arg-type]
+        num_select=num_select,
+        pad_rgb=pad,  # type: ignore[arg-type]
+        config=config if isinstance(config, dict) else {},
+    )
+
+
+class Engine:
+    """An onnxruntime session and the engine's metadata; `run` is thread-safe and releases the GIL."""
+
+    def __init__(self, path: Path | str, providers: list[str], intra_op_threads: int = 0) -> None:
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise CheckpointError(self.path, "model file not found")
+        started = time.perf_counter()
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = int(intra_op_threads)
+        options.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(self.path), sess_options=options, providers=providers)
+        except Exception as err:  # onnxruntime raises several private exception types for a bad file
+            first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise CheckpointError(self.path, f"cannot load ONNX model: {first_line[:300]}") from None
+        self.metadata = parse_metadata(self.session.get_modelmeta().custom_metadata_map, self.path)
+        self._check_io()
+        self.providers: list[str] = self.session.get_providers()
+        self.load_seconds = time.perf_counter() - started
+        self.onnxruntime_version: str = ort.__version__
+
+    def _check_io(self) -> None:
+        inputs = {item.name for item in self.session.get_inputs()}
+        outputs = {item.name for item in self.session.get_outputs()}
+        if inputs != set(INPUT_NAMES):
+            raise CheckpointError(self.path, f"engine inputs {sorted(inputs)}, expected {list(INPUT_NAMES)}")
+        missing = set(OUTPUT_NAMES) - outputs
+        if missing:
+            raise CheckpointError(self.path, f"engine outputs lack {sorted(missing)}")
+
+    def run(self, images: np.ndarray, intrinsics: np.ndarray) -> EngineOutputs:
+        """images (N, 3, H, W) float32 normalised, intrinsics (N, 3, 3) in network-input pixels."""
+        feeds = {
+            "images": np.ascontiguousarray(images, dtype=np.float32),
+            "intrinsics": np.ascontiguousarray(intrinsics, dtype=np.float32),
+        }
+        scores, labels, boxes, rotations, translations = self.session.run(list(OUTPUT_NAMES), feeds)
+        return EngineOutputs(scores, labels.astype(np.int64), boxes, rotations, translations)
+
+    def dummy_inputs(self, batch: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """A mid-grey frame with a plausible K: what warm-up and the raw-engine benchmarks feed."""
+        height, width = self.metadata.input_hw
+        images = np.zeros((batch, 3, height, width), dtype=np.float32)
+        focal = float(max(height, width))
+        K = np.array([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]], dtype=np.float32)
+        return images, np.repeat(K[None], batch, axis=0)
+
+    def warm_up(self, runs: int = 2) -> float:
+        """Run the engine `runs` times so the first request does not pay allocation costs; returns seconds."""
+        started = time.perf_counter()
+        images, intrinsics = self.dummy_inputs()
+        for _ in range(runs):
+            self.run(images, intrinsics)
+        return time.perf_counter() - started
+
+
+def load_engine(path: Path | str, providers: list[str], intra_op_threads: int = 0) -> Engine:
+    """Open an engine with the available subset of `providers` (see settings.resolve_providers)."""
+    import onnxruntime as ort
+
+    from service.settings import resolve_providers
+
+    return Engine(path, resolve_providers(providers, ort.get_available_providers()), intra_op_threads)

@@ -1,0 +1,189 @@
+"""Engine outputs -> the response's detections, and the whole request pipeline for in-process use.
+
+The app runs the same stage functions, with the engine call going through the scheduler; `LocalPredictor`
+chains them directly for `tinypose predict --model` and for the raw-vs-service benchmarks.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from dataclasses import dataclass
+
+import numpy as np
+
+from model import camera
+from service.engine import Engine, EngineOutputs
+from service.errors import RequestError
+from service.preprocessing import PreparedFrame, check_principal_point, decode_image, prepare_frame
+from service.schemas import Detection, ImageSize, PredictResponse, Timings
+
+DEFAULT_SCORE_THRESHOLD = 0.5
+
+
+@dataclass(frozen=True)
+class PredictOptions:
+    score_threshold: float = DEFAULT_SCORE_THRESHOLD
+    max_detections: int | None = None
+    classes: frozenset[int] | None = None
+
+
+def parse_options(
+    score_threshold: object, max_detections: object, classes: object, class_names: tuple[str, ...]
+) -> PredictOptions:
+    """Validate the optional filters; a bad one is a 422 naming the field."""
+    threshold = DEFAULT_SCORE_THRESHOLD
+    if score_threshold not in (None, ""):
+        try:
+            threshold = float(score_threshold)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise RequestError(422, "must be a number in [0, 1]", field="score_threshold") from None
+        if not 0.0 <= threshold <= 1.0:
+            raise RequestError(422, "must be a number in [0, 1]", field="score_threshold")
+    limit = None
+    if max_detections not in (None, ""):
+        try:
+            limit = int(str(max_detections))
+        except ValueError:
+            raise RequestError(422, "must be a positive integer", field="max_detections") from None
+        if limit < 1:
+            raise RequestError(422, "must be a positive integer", field="max_detections")
+    return PredictOptions(threshold, limit, _parse_classes(classes, class_names))
+
+
+def _parse_classes(classes: object, class_names: tuple[str, ...]) -> frozenset[int] | None:
+    if classes in (None, "", []):
+        return None
+    if isinstance(classes, str):
+        text = classes.strip()
+        if text.startswith("["):
+            try:
+                classes = json.loads(text)
+            except json.JSONDecodeError:
+                raise RequestError(
+                    422, "must be a JSON list or comma-separated names/ids", "classes"
+                ) from None
+        else:
+            classes = [part.strip() for part in text.split(",") if part.strip()]
+    if not isinstance(classes, list):
+        raise RequestError(422, "must be a list of class names or ids", field="classes")
+    index = {name: i for i, name in enumerate(class_names)}
+    chosen: set[int] = set()
+    for item in classes:
+        if isinstance(item, int) and not isinstance(item, bool) and 0 <= item < len(class_names):
+            chosen.add(item)
+        elif isinstance(item, str) and item in index:
+            chosen.add(index[item])
+        elif isinstance(item, str) and item.isdigit() and int(item) < len(class_names):
+            chosen.add(int(item))
+        else:
+            raise RequestError(422, f"unknown class {str(item)[:40]!r}", field="classes")
+    return frozenset(chosen)
+
+
+def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method, numerically stable)."""
+    R = np.asarray(R, dtype=np.float64)
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    candidates = np.array([trace, R[0, 0], R[1, 1], R[2, 2]])
+    best = int(np.argmax(candidates))
+    if best == 0:
+        w = np.sqrt(max(1.0 + trace, 0.0)) / 2
+        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
+    elif best == 1:
+        x = np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0)) / 2
+        w, y, z = (R[2, 1] - R[1, 2]) / (4 * x), (R[0, 1] + R[1, 0]) / (4 * x), (R[0, 2] + R[2, 0]) / (4 * x)
+    elif best == 2:
+        y = np.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0)) / 2
+        w, x, z = (R[0, 2] - R[2, 0]) / (4 * y), (R[0, 1] + R[1, 0]) / (4 * y), (R[1, 2] + R[2, 1]) / (4 * y)
+    else:
+        z = np.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0)) / 2
+        w, x, y = (R[1, 0] - R[0, 1]) / (4 * z), (R[0, 2] + R[2, 0]) / (4 * z), (R[1, 2] + R[2, 1]) / (4 * z)
+    q = np.array([x, y, z, w])
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def build_detections(
+    outputs: EngineOutputs,
+    frame: PreparedFrame,
+    K_original: np.ndarray,
+    image_hw: tuple[int, int],
+    options: PredictOptions,
+    class_names: tuple[str, ...],
+) -> list[Detection]:
+    """Threshold, filter and map one image's engine outputs back to original pixels."""
+    scores, labels = outputs.scores[0], outputs.labels[0]
+    keep = scores >= options.score_threshold
+    if options.classes is not None:
+        keep &= np.isin(labels, list(options.classes))
+    keep &= (labels >= 0) & (labels < len(class_names))
+    translations = outputs.translations[0].astype(np.float64)
+    keep &= np.isfinite(translations).all(axis=1) & (translations[:, 2] > 0)
+    keep &= np.isfinite(outputs.rotations[0]).all(axis=(1, 2)) & np.isfinite(outputs.boxes[0]).all(axis=1)
+    order = [i for i in np.argsort(-scores, kind="stable") if keep[i]]
+    if options.max_detections is not None:
+        order = order[: options.max_detections]
+    if not order:
+        return []
+    height, width = image_hw
+    boxes = frame.letterboxed.boxes_to_original(outputs.boxes[0][order])
+    boxes = np.clip(boxes, 0.0, [width, height, width, height])
+    centres = camera.project(translations[order], K_original)
+    detections = []
+    for row, i in enumerate(order):
+        R = outputs.rotations[0][i].astype(np.float64)
+        detections.append(
+            Detection(
+                class_id=int(labels[i]),
+                label=class_names[int(labels[i])],
+                score=float(scores[i]),
+                box_xyxy=[float(v) for v in boxes[row]],
+                rotation=[[float(v) for v in r] for r in R],
+                quaternion_xyzw=[float(v) for v in rotation_to_quaternion_xyzw(R)],
+                translation_m=[float(v) for v in translations[i]],
+                center_px=[float(v) for v in centres[row]],
+                depth_m=float(translations[i, 2]),
+            )
+        )
+    return detections
+
+
+class LocalPredictor:
+    """The service pipeline in-process (no HTTP): decode, preprocess, engine, postprocess."""
+
+    def __init__(self, engine: Engine, max_pixels: int = 40_000_000) -> None:
+        self.engine = engine
+        self.max_pixels = max_pixels
+
+    def predict(
+        self, image_bytes: bytes, K: np.ndarray, options: PredictOptions | None = None
+    ) -> PredictResponse:
+        options = options or PredictOptions()
+        meta = self.engine.metadata
+        t0 = time.perf_counter()
+        image = decode_image(image_bytes, self.max_pixels)
+        check_principal_point(K, image.shape[1], image.shape[0], from_matrix=False)
+        t1 = time.perf_counter()
+        frame = prepare_frame(image, K, meta.input_hw, meta.image_mean, meta.image_std)
+        t2 = time.perf_counter()
+        outputs = self.engine.run(frame.tensor, frame.intrinsics)
+        t3 = time.perf_counter()
+        detections = build_detections(outputs, frame, K, image.shape[:2], options, meta.class_names)
+        t4 = time.perf_counter()
+        return PredictResponse(
+            request_id=uuid.uuid4().hex,
+            model_name=meta.model_name,
+            model_version=meta.model_version,
+            image=ImageSize(width=image.shape[1], height=image.shape[0]),
+            timings=Timings(
+                decode_ms=(t1 - t0) * 1e3,
+                preprocess_ms=(t2 - t1) * 1e3,
+                queue_ms=0.0,
+                inference_ms=(t3 - t2) * 1e3,
+                postprocess_ms=(t4 - t3) * 1e3,
+                total_ms=(t4 - t0) * 1e3,
+            ),
+            detections=detections,
+        )

@@ -1,0 +1,231 @@
+"""Request bytes -> network input: header check, decode, intrinsics validation, letterbox, normalisation.
+
+The pixel limit is checked on the image header *before* OpenCV allocates anything, so a small file that
+claims 100000 x 100000 pixels (a decompression bomb) costs a few microseconds, not gigabytes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from model import camera
+from service.errors import RequestError
+
+SUPPORTED_FORMATS = "JPEG, PNG, BMP or WebP"
+# The principal point may lie outside the image (crops), but not absurdly far: beyond this many image
+# widths/heights from the image it is a unit or ordering mistake (e.g. cx given in metres or swapped).
+PRINCIPAL_POINT_TOLERANCE = 1.0
+
+
+@dataclass(frozen=True)
+class ImageHeader:
+    format: str  # "jpeg" | "png" | "bmp" | "webp"
+    width: int
+    height: int
+
+
+def read_image_header(data: bytes) -> ImageHeader:
+    """Format and size from the first bytes of the file, without decoding; RequestError(400) if unreadable."""
+    if not data:
+        raise RequestError(400, "empty upload", field="image")
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return _png_header(data)
+    if data[:2] == b"\xff\xd8":
+        return _jpeg_header(data)
+    if data[:2] == b"BM":
+        return _bmp_header(data)
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+        return _webp_header(data)
+    raise RequestError(400, f"not an image ({SUPPORTED_FORMATS} expected)", field="image")
+
+
+def _truncated(kind: str) -> RequestError:
+    return RequestError(400, f"truncated or corrupt {kind} header", field="image")
+
+
+def _png_header(data: bytes) -> ImageHeader:
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        raise _truncated("PNG")
+    width, height = struct.unpack(">II", data[16:24])
+    return ImageHeader("png", width, height)
+
+
+# SOFn markers carry the frame size; C4 (DHT), C8 (JPG) and CC (DAC) share the range but are not frames.
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_header(data: bytes) -> ImageHeader:
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            raise _truncated("JPEG")
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # stand-alone markers
+            pos += 2
+            continue
+        (length,) = struct.unpack(">H", data[pos + 2 : pos + 4])
+        if marker in _JPEG_SOF:
+            if pos + 9 > len(data):
+                break
+            height, width = struct.unpack(">HH", data[pos + 5 : pos + 9])
+            return ImageHeader("jpeg", width, height)
+        if marker == 0xDA or length < 2:  # scan data before any frame header
+            break
+        pos += 2 + length
+    raise _truncated("JPEG")
+
+
+def _bmp_header(data: bytes) -> ImageHeader:
+    if len(data) < 26:
+        raise _truncated("BMP")
+    (dib_size,) = struct.unpack("<I", data[14:18])
+    if dib_size == 12:  # OS/2 BITMAPCOREHEADER: 16-bit sizes
+        width, height = struct.unpack("<HH", data[18:22])
+    else:
+        width, height = struct.unpack("<ii", data[18:26])
+    return ImageHeader("bmp", abs(width), abs(height))
+
+
+def _webp_header(data: bytes) -> ImageHeader:
+    chunk = data[12:16]
+    if chunk == b"VP8 " and len(data) >= 30:
+        width, height = struct.unpack("<HH", data[26:30])
+        return ImageHeader("webp", width & 0x3FFF, height & 0x3FFF)
+    if chunk == b"VP8L" and len(data) >= 25:
+        bits = int.from_bytes(data[21:25], "little")
+        return ImageHeader("webp", (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1)
+    if chunk == b"VP8X" and len(data) >= 30:
+        width = int.from_bytes(data[24:27], "little") + 1
+        height = int.from_bytes(data[27:30], "little") + 1
+        return ImageHeader("webp", width, height)
+    raise _truncated("WebP")
+
+
+def check_pixel_limit(header: ImageHeader, max_pixels: int) -> None:
+    """Reject empty or enormous images from the header alone (413 for a decompression bomb)."""
+    if header.width <= 0 or header.height <= 0:
+        raise RequestError(400, f"{header.format} header declares an empty image", field="image")
+    pixels = header.width * header.height
+    if pixels > max_pixels:
+        raise RequestError(
+            413,
+            f"image of {header.width}x{header.height} = {pixels} pixels exceeds the limit of {max_pixels}",
+            field="image",
+        )
+
+
+def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
+    """Bytes -> (H, W, 3) uint8 RGB after the header check; RequestError(400) when OpenCV cannot decode."""
+    import cv2
+
+    header = read_image_header(data)
+    check_pixel_limit(header, max_pixels)
+    if header.format == "jpeg" and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        # libjpeg pads a truncated JPEG with grey and only warns; a cut-off frame must not be served.
+        raise RequestError(400, "truncated JPEG (no end-of-image marker)", field="image")
+    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None or bgr.ndim != 3:
+        raise RequestError(400, f"corrupt or truncated {header.format} image", field="image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Intrinsics
+
+
+def _number(value: object, field: str) -> float:
+    if isinstance(value, bool):
+        raise RequestError(422, "must be a number", field=field)
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise RequestError(422, f"must be a number, got {str(value)[:40]!r}", field=field) from None
+    if not math.isfinite(number):
+        raise RequestError(422, "must be finite (no NaN or inf)", field=field)
+    return number
+
+
+def parse_intrinsics(
+    fx: object = None, fy: object = None, cx: object = None, cy: object = None, K: object = None
+) -> np.ndarray:
+    """K (3, 3) from either the four pinhole parameters or a 3x3 nested list (or its JSON text)."""
+    params = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
+    given = {name for name, value in params.items() if value not in (None, "")}
+    if K not in (None, ""):
+        if given:
+            raise RequestError(422, "give either K or fx, fy, cx, cy, not both", field="K")
+        return _matrix_from_K(K)
+    if not given:
+        raise RequestError(422, "intrinsics missing: send fx, fy, cx, cy or K (3x3)", field="fx")
+    for name in params:
+        if name not in given:
+            raise RequestError(422, "missing (fx, fy, cx, cy are all required)", field=name)
+    values = {name: _number(value, name) for name, value in params.items()}
+    for name in ("fx", "fy"):
+        if values[name] <= 0:
+            raise RequestError(422, f"focal length must be > 0, got {values[name]}", field=name)
+    return camera.intrinsics_from_params(values["fx"], values["fy"], values["cx"], values["cy"])
+
+
+def _matrix_from_K(K: object) -> np.ndarray:
+    if isinstance(K, str | bytes):
+        try:
+            K = json.loads(K)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise RequestError(422, "must be a 3x3 JSON array", field="K") from None
+    if not isinstance(K, list) or len(K) != 3 or any(not isinstance(row, list) or len(row) != 3 for row in K):
+        raise RequestError(422, "must be a 3x3 array (3 rows of 3 numbers)", field="K")
+    matrix = np.array([[_number(v, f"K[{i}][{j}]") for j, v in enumerate(row)] for i, row in enumerate(K)])
+    if matrix[0, 0] <= 0 or matrix[1, 1] <= 0:
+        raise RequestError(422, "focal lengths K[0][0] and K[1][1] must be > 0", field="K")
+    if not np.allclose(matrix[2], [0.0, 0.0, 1.0]) or matrix[1, 0] != 0.0:
+        raise RequestError(422, "must be a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]", field="K")
+    return matrix
+
+
+def check_principal_point(K: np.ndarray, width: int, height: int, from_matrix: bool) -> None:
+    """A principal point more than one image size outside the image is a mistake, not a crop."""
+    tol = PRINCIPAL_POINT_TOLERANCE
+    for axis, (size, name) in enumerate(((width, "cx"), (height, "cy"))):
+        value = float(K[axis, 2])
+        if not -tol * size <= value <= (1.0 + tol) * size:
+            raise RequestError(
+                422,
+                f"principal point {value:g} is far outside the image (size {size} px)",
+                field="K" if from_matrix else name,
+            )
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Network input
+
+
+@dataclass(frozen=True)
+class PreparedFrame:
+    tensor: np.ndarray  # (1, 3, H, W) float32, normalised
+    intrinsics: np.ndarray  # (1, 3, 3) float32, network-input pixels
+    letterboxed: camera.Letterboxed
+
+
+def prepare_frame(
+    image_rgb: np.ndarray,
+    K: np.ndarray,
+    input_hw: tuple[int, int],
+    mean: tuple[float, float, float],
+    std: tuple[float, float, float],
+) -> PreparedFrame:
+    """Letterbox image and K with the training function, then scale to [0, 1] and normalise."""
+    boxed = camera.letterbox(image_rgb, K, input_hw)
+    scale = np.asarray(std, dtype=np.float32) * 255.0
+    offset = np.asarray(mean, dtype=np.float32) * 255.0
+    normalised = (boxed.image.astype(np.float32) - offset) / scale
+    tensor = np.ascontiguousarray(normalised.transpose(2, 0, 1)[None])
+    return PreparedFrame(tensor, boxed.intrinsics.astype(np.float32)[None], boxed)

@@ -1,0 +1,134 @@
+"""Pydantic models of every JSON body the service sends or accepts; their descriptions are the API's units.
+
+Frames and units: poses are in the OpenCV camera frame (x right, y down, z forward), translations and
+depths in metres, pixels in the original image with BOP's continuous convention (pixel (i, j) covers
+[i, i+1) x [j, j+1)). Quaternions are (x, y, z, w), scalar last.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+CAMERA_FRAME = "opencv_camera"
+
+
+class Detection(BaseModel):
+    class_id: int = Field(description="Class index into the model's class list (0-based).")
+    label: str = Field(description="Class name.")
+    score: float = Field(description="Detection confidence in [0, 1] (sigmoid of the class logit).")
+    box_xyxy: list[float] = Field(
+        min_length=4,
+        max_length=4,
+        description="Axis-aligned box (x_min, y_min, x_max, y_max) in pixels of the original image.",
+    )
+    rotation: list[list[float]] = Field(
+        description="Rotation matrix R (3x3, row-major: a list of 3 rows) mapping object-model coordinates "
+        "to the OpenCV camera frame (x right, y down, z forward), BOP's cam_R_m2c.",
+    )
+    quaternion_xyzw: list[float] = Field(
+        min_length=4,
+        max_length=4,
+        description="The same rotation as a unit quaternion in (x, y, z, w) order, scalar last, w >= 0.",
+    )
+    translation_m: list[float] = Field(
+        min_length=3,
+        max_length=3,
+        description="Translation t of the object-model origin in the OpenCV camera frame, in metres.",
+    )
+    center_px: list[float] = Field(
+        min_length=2,
+        max_length=2,
+        description="The object origin projected into the original image with the request's K, "
+        "(u, v) in pixels.",
+    )
+    depth_m: float = Field(description="Depth of the object origin along the optical axis (t_z), in metres.")
+
+
+class Timings(BaseModel):
+    decode_ms: float = Field(description="Image decoding, milliseconds.")
+    preprocess_ms: float = Field(description="Letterbox and normalisation, milliseconds.")
+    queue_ms: float = Field(description="Waiting for the engine (queue and micro-batch), milliseconds.")
+    inference_ms: float = Field(description="The engine call, milliseconds.")
+    postprocess_ms: float = Field(description="Thresholding and mapping back to the image, milliseconds.")
+    total_ms: float = Field(description="Whole request inside the server, milliseconds.")
+
+
+class ImageSize(BaseModel):
+    width: int = Field(description="Original image width in pixels.")
+    height: int = Field(description="Original image height in pixels.")
+
+
+class PredictResponse(BaseModel):
+    request_id: str = Field(description="Identifier of this request (echoes X-Request-ID when given).")
+    model_name: str
+    model_version: str
+    camera_frame: str = Field(
+        CAMERA_FRAME, description="Frame of all poses: OpenCV camera (x right, y down, z forward)."
+    )
+    image: ImageSize
+    timings: Timings
+    detections: list[Detection] = Field(description="Objects above the score threshold, best first.")
+
+
+class PredictJSONRequest(BaseModel):
+    """The application/json form of /predict, for clients that cannot send multipart."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    image_base64: str = Field(description="The encoded image (JPEG, PNG, BMP or WebP) in base64.")
+    fx: float | None = Field(None, description="Focal length x in pixels of the original image.")
+    fy: float | None = Field(None, description="Focal length y in pixels of the original image.")
+    cx: float | None = Field(None, description="Principal point x in pixels of the original image.")
+    cy: float | None = Field(None, description="Principal point y in pixels of the original image.")
+    K: list[list[float]] | None = Field(None, description="Intrinsics as a 3x3 row-major array (pixels).")
+    score_threshold: float | None = Field(None, description="Keep detections with score >= this (0..1).")
+    max_detections: int | None = Field(None, description="Keep at most this many detections.")
+    classes: list[str | int] | None = Field(None, description="Keep only these class names or ids.")
+
+
+class ErrorResponse(BaseModel):
+    error: str = Field(description="What was wrong, in one line.")
+    field: str | None = Field(None, description="The request field at fault, when there is one.")
+    request_id: str | None = None
+
+
+class ProbeResponse(BaseModel):
+    status: str = Field(description="'ok' when alive/ready, else the reason.")
+
+
+class ModelInfo(BaseModel):
+    model_name: str
+    model_version: str
+    format_version: str
+    class_names: list[str]
+    input_height: int = Field(description="Network input height in pixels.")
+    input_width: int = Field(description="Network input width in pixels.")
+    num_select: int = Field(description="Detections the engine returns per image before thresholding.")
+    providers: list[str] = Field(description="onnxruntime execution providers in use, in priority order.")
+    onnxruntime_version: str
+    service_version: str
+    batch_max_size: int
+    max_concurrency: int
+
+
+# KServe v2 / Open Inference Protocol metadata
+
+
+class TensorMetadata(BaseModel):
+    name: str
+    datatype: str
+    shape: list[int] = Field(description="Dimensions; -1 marks a variable one.")
+
+
+class ServerMetadata(BaseModel):
+    name: str
+    version: str
+    extensions: list[str]
+
+
+class ModelMetadata(BaseModel):
+    name: str
+    versions: list[str]
+    platform: str
+    inputs: list[TensorMetadata]
+    outputs: list[TensorMetadata]

@@ -1,0 +1,78 @@
+"""Typed service settings: `TINYPOSE_*` environment variables, overridden by `tinypose serve` flags.
+
+Providers are listed in priority order and filtered by what the installed onnxruntime offers, so the same
+settings work on a CPU box, a CUDA server and a Jetson.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from model.errors import ConfigError
+
+DEFAULT_PROVIDERS: tuple[str, ...] = (
+    "TensorrtExecutionProvider",
+    "CUDAExecutionProvider",
+    "CPUExecutionProvider",
+)
+
+
+class ServiceSettings(BaseSettings):
+    """Everything the service needs at start-up. Environment: TINYPOSE_MODEL_PATH, TINYPOSE_API_KEY, ..."""
+
+    model_config = SettingsConfigDict(env_prefix="TINYPOSE_", extra="ignore")
+
+    model_path: Path | None = Field(None, description="The exported ONNX engine (`tinypose export`).")
+    providers: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: list(DEFAULT_PROVIDERS),
+        description="onnxruntime execution providers in priority order (comma separated in the env var).",
+    )
+    intra_op_threads: int = Field(0, ge=0, description="onnxruntime intra-op threads; 0 = one per core.")
+    api_key: SecretStr | None = Field(None, description="When set, clients must send it as X-API-Key.")
+    max_body_bytes: int = Field(10 * 1024 * 1024, gt=0, description="Largest accepted request body.")
+    max_pixels: int = Field(40_000_000, gt=0, description="Largest accepted image (width x height).")
+    max_concurrency: int = Field(1, ge=1, description="Engine calls running at the same time.")
+    queue_size: int = Field(16, ge=0, description="Requests that may wait; beyond that the answer is 503.")
+    batch_max_size: int = Field(1, ge=1, description="Dynamic micro-batching: requests per engine call.")
+    batch_timeout_ms: float = Field(2.0, ge=0.0, description="How long a batch waits for more requests.")
+    warmup_runs: int = Field(2, ge=0, description="Engine calls at start-up before /readyz says ready.")
+    retry_after_s: int = Field(1, ge=1, description="Retry-After of a 503 when the queue is full.")
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+
+    @field_validator("providers", mode="before")
+    @classmethod
+    def _split_providers(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [name.strip() for name in value.split(",") if name.strip()]
+        return value
+
+    @field_validator("api_key", mode="before")
+    @classmethod
+    def _empty_key_is_none(cls, value: object) -> object:
+        return None if value in ("", None) else value
+
+
+def resolve_providers(requested: list[str] | tuple[str, ...], available: list[str]) -> list[str]:
+    """Keep the requested providers that onnxruntime offers, in the requested order; CPU is always last."""
+    unknown = [name for name in requested if not name.endswith("ExecutionProvider")]
+    if unknown:
+        raise ConfigError(f"providers: {unknown} are not onnxruntime execution provider names")
+    chosen = [name for name in requested if name in available and name != "CPUExecutionProvider"]
+    return [*chosen, "CPUExecutionProvider"]
+
+
+def load_settings(**overrides: object) -> ServiceSettings:
+    """Settings from the environment with explicit overrides (CLI flags) on top; bad values -> ConfigError."""
+    from pydantic import ValidationError
+
+    try:
+        return ServiceSettings(**{key: value for key, value in overrides.items() if value is not None})
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = ".".join(str(part) for part in first["loc"])
+        raise ConfigError(f"setting {field}: {first['msg']}") from None
