@@ -1,0 +1,131 @@
+"""Our checkpoint format: plain tensors and JSON-like data only, so `torch.load(weights_only=True)` reads it.
+
+    {"format": "tinydetr-pose", "format_version": 1, "model": state_dict,
+     "config": ModelConfig.to_dict(), "class_names": [...], "metadata": {...}}
+
+Training checkpoints add their own keys (optimiser, EMA, ...); `load_checkpoint` ignores them.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from model.config import ModelConfig
+from model.errors import CheckpointError, ConfigError
+
+FORMAT_NAME = "tinydetr-pose"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: the state dict, the config it was built with and free-form metadata."""
+
+    state_dict: dict[str, torch.Tensor]
+    config: ModelConfig
+    metadata: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return self.config.class_names
+
+
+def checkpoint_dict(
+    model: torch.nn.Module, config: ModelConfig, metadata: dict[str, Any] | None = None
+) -> dict:
+    """The dict that `save_checkpoint` writes (training adds its own keys to it)."""
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "config": config.to_dict(),
+        "class_names": list(config.class_names),
+        "metadata": dict(metadata or {}),
+    }
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: torch.nn.Module,
+    config: ModelConfig,
+    metadata: dict[str, Any] | None = None,
+) -> Path:
+    """Write atomically (temp file + rename), so an interrupted save never leaves a truncated file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(checkpoint_dict(model, config, metadata), tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
+    """Read and validate a checkpoint file without building the network."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(path, "no such file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # corrupt file or foreign pickled objects
+        if "argparse" in str(err) or "Namespace" in str(err):
+            raise CheckpointError(
+                path, "an LW-DETR checkpoint? convert it with `tinypose import-lwdetr`"
+            ) from err
+        raise CheckpointError(
+            path, f"not a readable tinydetr-pose checkpoint ({type(err).__name__}: {err})"
+        ) from err
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        hint = (
+            " (an LW-DETR checkpoint? convert it with `tinypose import-lwdetr`)"
+            if _looks_like_lwdetr(data)
+            else ""
+        )
+        raise CheckpointError(path, f"not a {FORMAT_NAME} checkpoint{hint}")
+    if data.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(path, f"unsupported format_version {data.get('format_version')!r}")
+    for key in ("model", "config"):
+        if not isinstance(data.get(key), dict):
+            raise CheckpointError(path, f"missing or malformed {key!r}")
+    try:
+        config = ModelConfig.from_dict(data["config"])
+    except ConfigError as err:
+        raise CheckpointError(path, f"bad config: {err}") from err
+    known = {"format", "format_version", "model", "config", "class_names", "metadata"}
+    return Checkpoint(
+        state_dict=data["model"],
+        config=config,
+        metadata=dict(data.get("metadata") or {}),
+        extra={k: v for k, v in data.items() if k not in known},
+    )
+
+
+def load_model(path: str | os.PathLike) -> tuple[torch.nn.Module, Checkpoint]:
+    """Build the network from a checkpoint's config and load its weights (strict). Returns it in eval mode."""
+    from model.tinydetr_pose import build_model
+
+    checkpoint = read_checkpoint(path)
+    model = build_model(checkpoint.config)
+    missing, unexpected = _compare_keys(model.state_dict(), checkpoint.state_dict)
+    if missing or unexpected:
+        raise CheckpointError(
+            path, f"state dict does not match its config: missing {missing[:3]}, unexpected {unexpected[:3]}"
+        )
+    try:
+        model.load_state_dict(checkpoint.state_dict, strict=True)
+    except RuntimeError as err:
+        raise CheckpointError(path, f"state dict does not match its config: {err}") from err
+    return model.eval(), checkpoint
+
+
+def _compare_keys(expected: dict, found: dict) -> tuple[list[str], list[str]]:
+    return sorted(set(expected) - set(found)), sorted(set(found) - set(expected))
+
+
+def _looks_like_lwdetr(data: Any) -> bool:
+    return isinstance(data, dict) and "model" in data and "args" in data

@@ -1,0 +1,198 @@
+"""Sub-commands of the model room: export, info, import-lwdetr.
+
+Arguments are declared with argparse only; torch and onnx are imported inside `run`, so building the
+`tinypose` parser stays cheap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from model.errors import ConfigError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    _register_export(subparsers)
+    _register_info(subparsers)
+    _register_import(subparsers)
+
+
+def _add_size(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--height", type=int, help="network input height (multiple of 64; default: config)")
+    parser.add_argument("--width", type=int, help="network input width (multiple of 64; default: config)")
+
+
+def _add_preset(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", default="tiny", help="model preset without --weights (tiny, small)")
+
+
+def _register_export(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("export", help="export the model with decoding to one ONNX file")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--weights", type=Path, help="a tinydetr-pose checkpoint")
+    source.add_argument("--random-init", action="store_true", help="an untrained network (tests, benchmarks)")
+    parser.add_argument("--output", type=Path, required=True, help="the .onnx file to write")
+    _add_size(parser)
+    _add_preset(parser)
+    parser.add_argument("--seed", type=int, default=0, help="initialisation seed for --random-init")
+    parser.add_argument("--model-version", help="metadata model version (default: the checkpoint's)")
+    parser.add_argument(
+        "--native-layernorm",
+        action="store_true",
+        help="keep ONNX LayerNormalization (needs TensorRT >= 8.6); by default it is written out",
+    )
+    parser.set_defaults(run=run_export)
+
+
+def _register_info(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("info", help="parameter counts and FLOPs of the model")
+    parser.add_argument("--weights", type=Path, help="a tinydetr-pose checkpoint (default: a fresh preset)")
+    _add_size(parser)
+    _add_preset(parser)
+    parser.set_defaults(run=run_info)
+
+
+def _register_import(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("import-lwdetr", help="convert an LW-DETR or CAEv2 checkpoint to ours")
+    parser.add_argument(
+        "checkpoint", type=Path, metavar="CKPT", help="LW-DETR {'model', 'args'} or CAEv2 file"
+    )
+    parser.add_argument("--output", type=Path, required=True, help="the tinydetr-pose checkpoint to write")
+    parser.add_argument(
+        "--classes",
+        type=Path,
+        help="class names, one per line or a JSON list (default: the 21 YCB-V objects)",
+    )
+    parser.add_argument(
+        "--id-map",
+        type=Path,
+        help="JSON list: for each of our classes the file's class-head row to copy (-1: fresh init)",
+    )
+    _add_preset(parser)
+    parser.add_argument("--group-detr", type=int, help="query groups of the target (default: the preset's)")
+    parser.set_defaults(run=run_import)
+
+
+def _model_from_args(args: argparse.Namespace):
+    """(model, checkpoint or None) from --weights or --preset, with --height/--width applied."""
+    import torch
+
+    from model.checkpoint import load_model
+    from model.config import preset
+    from model.tinydetr_pose import build_model
+
+    if getattr(args, "weights", None):
+        model, checkpoint = load_model(args.weights)
+    else:
+        torch.manual_seed(getattr(args, "seed", 0))
+        model, checkpoint = build_model(preset(args.preset)).eval(), None
+    return model, checkpoint
+
+
+def _input_hw(args: argparse.Namespace, config) -> tuple[int, int]:
+    height = args.height if args.height is not None else config.input_height
+    width = args.width if args.width is not None else config.input_width
+    config.replace(input_height=height, input_width=width)  # validates: multiples of 64
+    return height, width
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from model.export import export_onnx, unsupported_ops
+
+    model, checkpoint = _model_from_args(args)
+    input_hw = _input_hw(args, model.config)
+    version = args.model_version or (
+        str(checkpoint.metadata.get("model_version", "unversioned"))
+        if checkpoint
+        else "untrained-random-init"
+    )
+    path = export_onnx(
+        model, args.output, input_hw, model_version=version, native_layer_norm=args.native_layernorm
+    )
+    missing = unsupported_ops(path)
+    print(
+        f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB,"
+        f" input {input_hw[0]}x{input_hw[1]}, version {version})"
+    )
+    if missing and not args.native_layernorm:
+        print(f"warning: ops TensorRT 8.5 lacks: {', '.join(sorted(missing))}")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    import torch
+
+    from model.flops import describe
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    model, _ = _model_from_args(args)
+    print(describe(model, _input_hw(args, model.config)))
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    import torch
+
+    from model.checkpoint import save_checkpoint
+    from model.config import preset
+    from model.lwdetr_import import import_checkpoint
+    from model.tinydetr_pose import build_model
+
+    changes: dict = {}
+    if args.classes:
+        names = read_class_names(args.classes)
+        changes.update(class_names=names, num_classes=len(names))
+    if args.group_detr is not None:
+        changes["group_detr"] = args.group_detr
+    config = preset(args.preset, **changes)
+    id_map = read_id_map(args.id_map) if args.id_map else None
+    torch.manual_seed(0)
+    model = build_model(config)
+    report = import_checkpoint(args.checkpoint, model, id_map)
+    save_checkpoint(
+        args.output,
+        model,
+        config,
+        metadata={
+            "model_version": f"imported-{args.checkpoint.stem}",
+            "imported_from": str(args.checkpoint),
+            "import_summary": report.summary(),
+        },
+    )
+    print(report.summary())
+    print(f"wrote {args.output}")
+    return 0
+
+
+def read_class_names(path: Path) -> tuple[str, ...]:
+    """A JSON list of names, or one name per line (blank lines and # comments ignored)."""
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read class names ({err.strerror})") from err
+    if text.lstrip().startswith("["):
+        try:
+            names = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{path}: invalid JSON ({err})") from err
+    else:
+        names = [
+            line.strip() for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")
+        ]
+    if not names or not all(isinstance(n, str) and n for n in names):
+        raise ConfigError(f"{path}: expected a non-empty list of class names")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: class names are not unique")
+    return tuple(names)
+
+
+def read_id_map(path: Path) -> list[int]:
+    try:
+        rows = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read the id map ({err})") from err
+    if not isinstance(rows, list) or not all(isinstance(r, int) for r in rows):
+        raise ConfigError(f"{path}: the id map must be a JSON list of integers")
+    return rows

@@ -1,0 +1,281 @@
+"""ONNX export of the whole model, decoding included, for onnxruntime (the service) and TensorRT (Jetson).
+
+Graph contract (docs/architecture.md)
+-------------------------------------
+* inputs: `images` float32 (N, 3, H, W), RGB in [0, 1] normalised with the metadata's mean/std, letterboxed
+  with `model.camera.letterbox`; `intrinsics` float32 (N, 3, 3), K of the letterboxed input in pixels.
+* outputs (k = num_select): `scores` (N, k) sigmoid scores, `labels` (N, k) int64 class index,
+  `boxes` (N, k, 4) xyxy in network-input pixels, `rotations` (N, k, 3, 3) camera-frame R (model -> camera),
+  `translations` (N, k, 3) metres, OpenCV camera frame (x right, y down, z forward).
+* N is dynamic; H and W are fixed at export (they are in the metadata). Opset 17, TorchScript exporter.
+* The rotation head's 6 numbers are the first two *columns* of R, (r11, r21, r31, r12, r22, r32); Gram-Schmidt
+  makes them orthonormal and the third column is their cross product. With the default allocentric head the
+  graph then applies R = R_ray(t) @ R_allo, R_ray the smallest rotation taking the optical axis onto t.
+* t = t_z K^-1 (u, v, 1), with (u, v) the predicted projected centre in input pixels and
+  t_z = exp(log_depth) * sqrt(fx fy) / canonical_focal (canonical_focal in `tinypose.config`).
+
+TensorRT compatibility: the graph uses only ops that TensorRT 8.5 parses (checked by `unsupported_ops`):
+LayerNorm is written out as ReduceMean/Sub/Pow/Sqrt/Div (ONNX LayerNormalization needs TensorRT >= 8.6;
+onnxruntime re-fuses the pattern), the ViT position embedding is precomputed for the export size (no bicubic
+Resize), and deformable attention is GridSample (TensorRT >= 8.5). Spatial shapes are constants.
+
+Jetson fp16 engine (JetPack 5.1 ships TensorRT 8.5.2)::
+
+    /usr/src/tensorrt/bin/trtexec --onnx=tinydetr_pose.onnx --saveEngine=tinydetr_pose_fp16.engine \\
+        --fp16 --memPoolSize=workspace:2048 \\
+        --minShapes=images:1x3x640x640,intrinsics:1x3x3 \\
+        --optShapes=images:1x3x640x640,intrinsics:1x3x3 \\
+        --maxShapes=images:4x3x640x640,intrinsics:4x3x3
+
+(use the H x W in `tinypose.input_height/width`; TensorRT returns `labels` as int32; check the fp16
+engine's translations against the fp32 engine on a few frames, depth goes through exp()).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from model.camera import LETTERBOX_PAD_RGB
+from model.config import ModelConfig
+from model.postprocess import OUTPUT_NAMES, DetectionModel
+from model.projector import ChannelsFirstLayerNorm
+
+INPUT_NAMES: tuple[str, ...] = ("images", "intrinsics")
+OPSET = 17
+METADATA_FORMAT_VERSION = "1"
+
+# Ops the ONNX parser of TensorRT 8.5 imports (onnx-tensorrt 8.5 operators.md), restricted to those a
+# DETR-like graph can plausibly contain.
+TENSORRT_85_OPS = frozenset(
+    {
+        "Abs",
+        "Add",
+        "And",
+        "ArgMax",
+        "ArgMin",
+        "BatchNormalization",
+        "Cast",
+        "Ceil",
+        "Clip",
+        "Concat",
+        "Constant",
+        "ConstantOfShape",
+        "Conv",
+        "ConvTranspose",
+        "Cos",
+        "CumSum",
+        "Div",
+        "Einsum",
+        "Equal",
+        "Erf",
+        "Exp",
+        "Expand",
+        "Flatten",
+        "Floor",
+        "Gather",
+        "GatherElements",
+        "GatherND",
+        "Gemm",
+        "GlobalAveragePool",
+        "Greater",
+        "GreaterOrEqual",
+        "GridSample",
+        "HardSigmoid",
+        "Identity",
+        "InstanceNormalization",
+        "LeakyRelu",
+        "Less",
+        "LessOrEqual",
+        "Log",
+        "LogSoftmax",
+        "MatMul",
+        "Max",
+        "MaxPool",
+        "Mean",
+        "Min",
+        "Mod",
+        "Mul",
+        "Neg",
+        "NonZero",
+        "Not",
+        "Or",
+        "Pad",
+        "Pow",
+        "Range",
+        "Reciprocal",
+        "ReduceL2",
+        "ReduceMax",
+        "ReduceMean",
+        "ReduceMin",
+        "ReduceProd",
+        "ReduceSum",
+        "Relu",
+        "Reshape",
+        "Resize",
+        "ScatterElements",
+        "ScatterND",
+        "Shape",
+        "Sigmoid",
+        "Sign",
+        "Sin",
+        "Slice",
+        "Softmax",
+        "Softplus",
+        "Split",
+        "Sqrt",
+        "Squeeze",
+        "Sub",
+        "Sum",
+        "Tanh",
+        "Tile",
+        "TopK",
+        "Transpose",
+        "Trilu",
+        "Unsqueeze",
+        "Where",
+        "Xor",
+    }
+)
+
+
+class DecomposedLayerNorm(nn.Module):
+    """LayerNorm over the last axis from elementwise ops, for TensorRT < 8.6."""
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor, eps: float, channels_first: bool) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(weight.detach().clone())
+        self.bias = nn.Parameter(bias.detach().clone())
+        self.eps = eps
+        self.channels_first = channels_first
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        axis = 1 if self.channels_first else -1
+        mean = x.mean(axis, keepdim=True)
+        centred = x - mean
+        # Pow(2), not Mul: the exact pattern onnxruntime's LayerNormFusion recognises.
+        normed = centred / torch.sqrt(centred.pow(2).mean(axis, keepdim=True) + self.eps)
+        if self.channels_first:
+            return normed * self.weight[:, None, None] + self.bias[:, None, None]
+        return normed * self.weight + self.bias
+
+
+def decompose_layer_norms(module: nn.Module) -> int:
+    """Replace every LayerNorm in `module` (in place) by `DecomposedLayerNorm`; returns how many."""
+    count = 0
+    for name, child in list(module.named_children()):
+        if isinstance(child, nn.LayerNorm):
+            replacement = DecomposedLayerNorm(child.weight, child.bias, child.eps, channels_first=False)
+        elif isinstance(child, ChannelsFirstLayerNorm):
+            replacement = DecomposedLayerNorm(child.weight, child.bias, child.eps, channels_first=True)
+        else:
+            count += decompose_layer_norms(child)
+            continue
+        setattr(module, name, replacement)
+        count += 1
+    return count
+
+
+def prepare_for_export(
+    model: nn.Module, input_hw: tuple[int, int], num_select: int, native_layer_norm: bool = False
+) -> DetectionModel:
+    """A copy of the network, in eval mode, with decoding attached and export-friendly modules."""
+    network = copy.deepcopy(model).float().eval()
+    patch = network.config.encoder.patch_size
+    network.backbone[0].encoder.freeze_position_embedding(input_hw[0] // patch, input_hw[1] // patch)
+    if not native_layer_norm:
+        decompose_layer_norms(network)
+    return DetectionModel(network, num_select).eval()
+
+
+def export_metadata(config: ModelConfig, model_version: str) -> dict[str, str]:
+    """The `tinypose.*` metadata_props: everything the torch-free service needs besides the graph."""
+    return {
+        "tinypose.format_version": METADATA_FORMAT_VERSION,
+        "tinypose.model_name": f"tinydetr-pose-{config.name}",
+        "tinypose.model_version": model_version,
+        "tinypose.class_names": json.dumps(list(config.class_names)),
+        "tinypose.input_height": str(config.input_height),
+        "tinypose.input_width": str(config.input_width),
+        "tinypose.image_mean": json.dumps(list(config.image_mean)),
+        "tinypose.image_std": json.dumps(list(config.image_std)),
+        "tinypose.num_select": str(config.num_select),
+        "tinypose.pad_rgb": json.dumps(list(LETTERBOX_PAD_RGB)),
+        "tinypose.config": config.to_json(),
+    }
+
+
+def export_onnx(
+    model: nn.Module,
+    output: str | os.PathLike,
+    input_hw: tuple[int, int] | None = None,
+    model_version: str = "untrained",
+    native_layer_norm: bool = False,
+    opset: int = OPSET,
+) -> Path:
+    """Export `model` (a TinyDETRPose) with decoding to one ONNX file and write the metadata.
+
+    The export size defaults to the config's; a different size is written into the metadata's config too.
+    """
+    import onnx
+
+    config: ModelConfig = model.config
+    if input_hw is not None and tuple(input_hw) != (config.input_height, config.input_width):
+        config = config.replace(input_height=int(input_hw[0]), input_width=int(input_hw[1]))
+    height, width = config.input_height, config.input_width
+    wrapped = prepare_for_export(model, (height, width), config.num_select, native_layer_norm)
+    images = torch.zeros(1, 3, height, width)
+    intrinsics = default_intrinsics(height, width)[None]
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    batch_axis = {0: "batch"}
+    tmp = output.with_name(output.name + ".tmp")
+    # Shapes are fixed per export on purpose; the tracer's warnings about Python ints are expected.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            wrapped,
+            (images, intrinsics),
+            str(tmp),
+            input_names=list(INPUT_NAMES),
+            output_names=list(OUTPUT_NAMES),
+            dynamic_axes={name: batch_axis for name in (*INPUT_NAMES, *OUTPUT_NAMES)},
+            opset_version=opset,
+            do_constant_folding=True,
+            dynamo=False,
+        )
+    proto = onnx.load(str(tmp))
+    for key, value in export_metadata(config, model_version).items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
+    proto.producer_name = "tinydetr-pose"
+    onnx.save(proto, str(tmp))
+    os.replace(tmp, output)
+    return output
+
+
+def default_intrinsics(height: int, width: int, focal: float | None = None) -> torch.Tensor:
+    """A plausible K for an input size (focal = max side, principal point at the centre); for tracing."""
+    f = float(focal if focal is not None else max(height, width))
+    return torch.tensor([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def graph_ops(path_or_proto: Any) -> set[str]:
+    """The op types in an ONNX model's main graph."""
+    import onnx
+
+    proto = path_or_proto if isinstance(path_or_proto, onnx.ModelProto) else onnx.load(str(path_or_proto))
+    return {node.op_type for node in proto.graph.node}
+
+
+def unsupported_ops(path_or_proto: Any) -> set[str]:
+    """Ops in the graph that TensorRT 8.5's ONNX parser lacks (empty when the graph is deployable)."""
+    return graph_ops(path_or_proto) - TENSORRT_85_OPS

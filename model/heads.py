@@ -1,0 +1,91 @@
+"""Per-query prediction heads: LW-DETR's class and box heads and the three pose heads.
+
+Box and centre heads are re-parametrised on the query's reference box r = (cx, cy, w, h):
+box = (r_xy + d_xy * r_wh, exp(d_wh) * r_wh) and projected centre c = r_xy + d_c * r_wh. The centre of an
+object's projected origin lies near its box centre and scales with the box, so expressing it in box units
+gives the head a target of order 1 at every object size, and its zero-initialised last layer starts at the
+box centre (the same reasoning as LW-DETR's box re-parametrisation).
+
+Rotation: 6 numbers = the first two columns of R (r11, r21, r31, r12, r22, r32), orthonormalised by
+Gram-Schmidt (`model.geometry.rot6d_to_matrix`). Depth: the log of the canonical depth (model/camera.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from model.config import ModelConfig
+
+
+class MLP(nn.Module):
+    """Linear layers with ReLU in between (not after the last); keys `layers.{i}` as in LW-DETR."""
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, num_layers: int) -> None:
+        super().__init__()
+        dims = [in_dim] + [hidden_dim] * (num_layers - 1)
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims, dims[1:] + [out_dim], strict=True))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for index, layer in enumerate(self.layers):
+            x = layer(x)
+            if index < len(self.layers) - 1:
+                x = torch.relu(x)
+        return x
+
+    def zero_last_layer(self) -> None:
+        nn.init.zeros_(self.layers[-1].weight)
+        nn.init.zeros_(self.layers[-1].bias)
+
+
+PRIOR_PROBABILITY = 0.01
+
+
+def make_class_head(hidden_dim: int, num_classes: int) -> nn.Linear:
+    """Linear(hidden, C) with the focal-loss prior bias -log((1 - p) / p) = -4.595."""
+    head = nn.Linear(hidden_dim, num_classes)
+    nn.init.constant_(head.bias, -math.log((1.0 - PRIOR_PROBABILITY) / PRIOR_PROBABILITY))
+    return head
+
+
+def make_box_head(hidden_dim: int) -> MLP:
+    """MLP(hidden, hidden, 4, 3) whose zero last layer starts every box at its reference."""
+    head = MLP(hidden_dim, hidden_dim, 4, 3)
+    head.zero_last_layer()
+    return head
+
+
+def reparam_boxes(delta: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """LW-DETR's box re-parametrisation: no sigmoid, no clamp."""
+    return torch.cat(
+        [delta[..., :2] * reference[..., 2:] + reference[..., :2], delta[..., 2:].exp() * reference[..., 2:]],
+        -1,
+    )
+
+
+class PoseHeads(nn.Module):
+    """Rotation (6D), projected centre (2, box-relative) and log canonical depth (1) for each query."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        hidden = config.decoder.hidden_dim
+        layers = config.pose.hidden_layers + 1
+        self.rotation_embed = MLP(hidden, hidden, 6, layers)
+        self.center_embed = MLP(hidden, hidden, 2, layers)
+        self.depth_embed = MLP(hidden, hidden, 1, layers)
+        # Start at the identity rotation (relative to the viewing ray), the box centre, canonical depth 1 m.
+        for head in (self.rotation_embed, self.center_embed, self.depth_embed):
+            head.zero_last_layer()
+        with torch.no_grad():
+            self.rotation_embed.layers[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]))
+
+    def forward(
+        self, hs: torch.Tensor, reference: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """hs (..., Q, C), reference boxes (..., Q, 4) -> rot6d (..., Q, 6), centre (..., Q, 2), log depth."""
+        rot6d = self.rotation_embed(hs)
+        centers = reference[..., :2] + self.center_embed(hs) * reference[..., 2:]
+        log_depth = self.depth_embed(hs).squeeze(-1)
+        return rot6d, centers, log_depth

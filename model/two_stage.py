@@ -1,0 +1,111 @@
+"""LW-DETR's `transformer`: two-stage query selection with one encoder head per group, then the decoder.
+
+Every memory token is a proposal box (its pixel centre, size 0.05); each group's head refines the proposals
+and scores them, and the top `num_queries` boxes (by max class logit) become, detached, the references of
+that group's queries. The content queries are the learned `query_feat`; the learned `refpoint_embed` is a
+re-parametrised delta on the selected boxes (identity at its zero init).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from model.config import ModelConfig
+from model.decoder import Decoder
+from model.deformable_attention import MSDeformAttn
+from model.heads import MLP, reparam_boxes
+
+PROPOSAL_MARGIN = 0.01
+
+
+def encoder_proposals(
+    spatial_shapes: list[tuple[int, int]], size: float, dtype: torch.dtype, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(S, 4) cxcywh proposals, one per token (size doubling per level), and their (S, 1) validity.
+
+    Proposals touching the outer 1 % of the image are invalid (LW-DETR); they only occur at inputs wider or
+    taller than 800 px. Built from Python ints, so it folds to a constant in an exported graph.
+    """
+    proposals = []
+    for level, (h, w) in enumerate(spatial_shapes):
+        ys = (torch.arange(h, dtype=dtype, device=device) + 0.5) / h
+        xs = (torch.arange(w, dtype=dtype, device=device) + 0.5) / w
+        grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
+        wh = torch.full((h * w, 2), size * 2.0**level, dtype=dtype, device=device)
+        proposals.append(torch.cat([grid_x.reshape(-1, 1), grid_y.reshape(-1, 1), wh], -1))
+    boxes = torch.cat(proposals, 0)
+    valid = ((boxes > PROPOSAL_MARGIN) & (boxes < 1.0 - PROPOSAL_MARGIN)).all(-1, keepdim=True)
+    return boxes.masked_fill(~valid, 0.0), valid
+
+
+class Transformer(nn.Module):
+    """Keys: `decoder.*`; per group g `enc_output.g`, `enc_output_norm.g`, `enc_out_{class,bbox}_embed.g`."""
+
+    def __init__(self, config: ModelConfig, class_head: nn.Linear, box_head: MLP) -> None:
+        super().__init__()
+        dim = config.decoder.hidden_dim
+        self.num_queries = config.num_queries
+        self.proposal_size = config.two_stage_proposal_size
+        self.decoder = Decoder(config.decoder)
+        self.enc_output = nn.ModuleList(nn.Linear(dim, dim) for _ in range(config.group_detr))
+        self.enc_output_norm = nn.ModuleList(nn.LayerNorm(dim) for _ in range(config.group_detr))
+        self._reset_parameters()
+        # Deep copies, as LW-DETR: every group's encoder heads start equal to the final heads.
+        self.enc_out_class_embed = nn.ModuleList(copy.deepcopy(class_head) for _ in range(config.group_detr))
+        self.enc_out_bbox_embed = nn.ModuleList(copy.deepcopy(box_head) for _ in range(config.group_detr))
+
+    def _reset_parameters(self) -> None:
+        for parameter in self.parameters():
+            if parameter.dim() > 1:
+                nn.init.xavier_uniform_(parameter)
+        for module in self.modules():
+            if isinstance(module, MSDeformAttn):
+                module.reset_parameters()
+
+    def select_queries(
+        self, memory: torch.Tensor, spatial_shapes: list[tuple[int, int]], num_groups: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per group: top-k proposals. Returns detached boxes (B, G*k, 4) and the encoder outputs for the
+        loss: logits (B, G*k, C) recomputed on the gathered memory and undetached boxes (B, G*k, 4)."""
+        proposals, valid = encoder_proposals(spatial_shapes, self.proposal_size, memory.dtype, memory.device)
+        memory = memory.masked_fill(~valid[None], 0.0)
+        tokens = sum(h * w for h, w in spatial_shapes)
+        if tokens < self.num_queries:
+            raise ValueError(
+                f"the input gives {tokens} feature tokens ({spatial_shapes}), fewer than num_queries="
+                f"{self.num_queries}; use a larger input (e.g. 192x256)"
+            )
+        topk = self.num_queries
+        boxes, logits = [], []
+        for group in range(num_groups):
+            features = self.enc_output_norm[group](self.enc_output[group](memory))
+            scores = self.enc_out_class_embed[group](features)
+            group_boxes = reparam_boxes(self.enc_out_bbox_embed[group](features), proposals[None])
+            index = torch.topk(scores.max(-1)[0], topk, dim=1)[1]
+            boxes.append(torch.gather(group_boxes, 1, index[..., None].expand(-1, -1, 4)))
+            selected = torch.gather(features, 1, index[..., None].expand(-1, -1, features.shape[-1]))
+            logits.append(self.enc_out_class_embed[group](selected))
+        enc_boxes = torch.cat(boxes, 1)
+        return enc_boxes.detach(), torch.cat(logits, 1), enc_boxes
+
+    def forward(
+        self,
+        memory: torch.Tensor,
+        spatial_shapes: list[tuple[int, int]],
+        query_feat: torch.Tensor,
+        refpoint_embed: torch.Tensor,
+        num_groups: int,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """memory (B, S, C); query_feat (G*k, C) and refpoint_embed (G*k, 4) for the groups in use.
+
+        Returns hs (L, B, G*k, C), the reference boxes (B, G*k, 4), encoder logits and boxes.
+        """
+        batch = memory.shape[0]
+        selected, enc_logits, enc_boxes = self.select_queries(memory, spatial_shapes, num_groups)
+        references = reparam_boxes(refpoint_embed[None].expand(batch, -1, -1), selected)
+        tgt = query_feat[None].expand(batch, -1, -1)
+        hs = self.decoder(tgt, references, memory, spatial_shapes, num_groups)
+        return hs, references, enc_logits, enc_boxes

@@ -1,0 +1,167 @@
+"""Our checkpoint format, and importing (fabricated) LW-DETR and CAEv2 checkpoints."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from model import cli
+from model.checkpoint import load_model, read_checkpoint, save_checkpoint
+from model.config import tiny
+from model.errors import CheckpointError
+from model.lwdetr_import import CLASS_HEAD_KEY, import_checkpoint
+from model.tinydetr_pose import build_model
+
+REFERENCE_KEYS = Path("/work/shared/reference/lwdetr_tiny_state_dict.txt")
+pytestmark = pytest.mark.skipif(not REFERENCE_KEYS.is_file(), reason="reference key list not available")
+
+
+def fabricated_lwdetr_state() -> dict[str, torch.Tensor]:
+    """The 381 official keys with their shapes, filled with random values."""
+    generator = torch.Generator().manual_seed(123)
+    state = {}
+    for line in REFERENCE_KEYS.read_text().splitlines():
+        key, shape_text = line.split("\t")
+        shape = tuple(int(s) for s in shape_text.strip("()").split(",") if s.strip())
+        if key.endswith("num_batches_tracked"):
+            state[key] = torch.tensor(1000 + len(state), dtype=torch.long)
+        else:
+            state[key] = torch.randn(shape, generator=generator)
+    return state
+
+
+@pytest.fixture(scope="module")
+def lwdetr_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("lwdetr") / "LWDETR_tiny_60e_coco.pth"
+    args = argparse.Namespace(num_classes=91, group_detr=13, dec_layers=3, two_stage=True, lr=1e-4)
+    torch.save({"model": fabricated_lwdetr_state(), "args": args, "epoch": 59}, path)
+    return path
+
+
+def test_import_takes_over_every_shape_compatible_tensor(lwdetr_file, capsys):
+    source = fabricated_lwdetr_state()
+    torch.manual_seed(0)
+    model = build_model(tiny())  # 21 classes, 13 groups
+    fresh = {k: v.clone() for k, v in model.state_dict().items()}
+    report = import_checkpoint(lwdetr_file, model)
+    print(report.summary())
+    state = model.state_dict()
+    class_keys = [k for k in source if CLASS_HEAD_KEY.match(k)]
+    assert len(class_keys) == 28
+    for key, value in source.items():
+        if key in class_keys:
+            assert torch.equal(state[key], fresh[key]), key  # re-initialised: 91 -> 21 classes
+        else:
+            assert torch.equal(state[key], value), key
+    pose_keys = [k for k in state if k.startswith("pose_heads.")]
+    assert all(torch.equal(state[k], fresh[k]) for k in pose_keys)
+    assert (len(report.loaded), len(report.reinitialised), len(report.dropped)) == (
+        353,
+        28 + len(pose_keys),
+        0,
+    )
+    assert "loaded 353" in capsys.readouterr().out
+
+
+def test_import_into_one_group_slices_queries_and_drops_group_heads(lwdetr_file):
+    source = fabricated_lwdetr_state()
+    model = build_model(tiny(group_detr=1))
+    report = import_checkpoint(lwdetr_file, model)
+    state = model.state_dict()
+    assert torch.equal(state["query_feat.weight"], source["query_feat.weight"][:100])
+    assert torch.equal(state["refpoint_embed.weight"], source["refpoint_embed.weight"][:100])
+    assert torch.equal(state["transformer.enc_output.0.weight"], source["transformer.enc_output.0.weight"])
+    assert len(report.dropped) == 12 * 12  # enc_output, _norm, class and bbox heads of groups 1..12
+    assert sorted(report.sliced) == ["query_feat.weight", "refpoint_embed.weight"]
+
+
+def test_import_with_id_map_remaps_class_rows(lwdetr_file):
+    source = fabricated_lwdetr_state()
+    id_map = [1, 2, 3, 44, -1] + list(range(50, 66))  # 21 entries; -1 keeps the fresh row
+    torch.manual_seed(0)
+    model = build_model(tiny())
+    fresh_row = model.class_embed.weight[4].detach().clone()
+    import_checkpoint(lwdetr_file, model, id_map)
+    for key in ("class_embed.weight", "transformer.enc_out_class_embed.5.bias"):
+        ours = model.state_dict()[key]
+        for row, source_row in enumerate(id_map):
+            if source_row >= 0:
+                assert torch.equal(ours[row], source[key][source_row])
+    assert torch.equal(model.class_embed.weight[4], fresh_row)
+
+
+def test_import_caev2_encoder_only(tmp_path):
+    source = fabricated_lwdetr_state()
+    encoder = {"encoder." + k[len("backbone.0.encoder.") :]: v for k, v in source.items() if ".encoder." in k}
+    extra = {"encoder.cls_token": torch.zeros(1, 1, 192), "encoder.norm.weight": torch.ones(192)}
+    path = tmp_path / "caev2_tiny_300e_objects365.pth"
+    torch.save({"model": {**encoder, **extra, "regressor.weight": torch.zeros(3)}}, path)
+    model = build_model(tiny())
+    report = import_checkpoint(path, model)
+    state = model.state_dict()
+    for key, value in encoder.items():
+        assert torch.equal(state["backbone.0.encoder." + key[len("encoder.") :]], value)
+    assert report.source_kind == "caev2"
+    assert len(report.loaded) == len(encoder) == 93  # pos_embed, patch_embed (2), 6 blocks x 15
+    assert len(report.dropped) == 3
+
+
+def test_save_load_roundtrip_is_weights_only(tmp_path):
+    torch.manual_seed(0)
+    config = tiny(group_detr=2)
+    model = build_model(config).eval()
+    path = save_checkpoint(tmp_path / "ckpt.pt", model, config, metadata={"model_version": "test-1"})
+    raw = torch.load(path, weights_only=True)
+    assert raw["format"] == "tinydetr-pose" and raw["format_version"] == 1
+    assert raw["class_names"] == list(config.class_names)
+    loaded, checkpoint = load_model(path)
+    assert checkpoint.config == config and checkpoint.metadata["model_version"] == "test-1"
+    for key, value in model.state_dict().items():
+        assert torch.equal(loaded.state_dict()[key], value)
+
+
+def test_bad_checkpoints_raise_checkpoint_error(tmp_path, lwdetr_file):
+    with pytest.raises(CheckpointError, match="no such file"):
+        read_checkpoint(tmp_path / "missing.pt")
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="garbage.pt"):
+        read_checkpoint(garbage)
+    with pytest.raises(CheckpointError, match="import-lwdetr"):
+        read_checkpoint(lwdetr_file)  # an LW-DETR file needs import-lwdetr
+    with pytest.raises(CheckpointError, match="neither"):
+        torch.save({"model": {"foo.weight": torch.zeros(1)}}, tmp_path / "foreign.pt")
+        import_checkpoint(tmp_path / "foreign.pt", build_model(tiny(group_detr=1)))
+
+
+def test_import_lwdetr_command(tmp_path, lwdetr_file, capsys):
+    classes = tmp_path / "classes.txt"
+    classes.write_text("# three objects\nmug\nbowl\ndrill\n")
+    id_map = tmp_path / "map.json"
+    id_map.write_text(json.dumps([47, 51, -1]))
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    output = tmp_path / "imported.pt"
+    args = parser.parse_args(
+        [
+            "import-lwdetr",
+            str(lwdetr_file),
+            "--output",
+            str(output),
+            "--classes",
+            str(classes),
+            "--id-map",
+            str(id_map),
+        ]
+    )
+    assert args.run(args) == 0
+    out = capsys.readouterr().out
+    assert "loaded 381" in out and "28 class-remapped" in out and "dropped 0" in out
+    model, checkpoint = load_model(output)
+    assert checkpoint.class_names == ("mug", "bowl", "drill")
+    source = fabricated_lwdetr_state()
+    assert torch.equal(model.class_embed.weight[1], source["class_embed.weight"][51])

@@ -1,0 +1,113 @@
+"""ONNX export: parity with PyTorch, dynamic batch, metadata, TensorRT-8.5 op set, and the CLI commands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from model import cli
+from model.config import tiny
+from model.export import default_intrinsics, export_onnx, unsupported_ops
+from model.postprocess import OUTPUT_NAMES, DetectionModel
+from model.tinydetr_pose import build_model
+
+HEIGHT, WIDTH = 192, 256
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    torch.manual_seed(0)
+    model = build_model(tiny(group_detr=1)).eval()
+    with torch.no_grad():  # spread the untrained scores so that top-k ranks are not decided by rounding
+        model.class_embed.weight.normal_(0.0, 0.1)
+        model.pose_heads.depth_embed.layers[-1].weight.normal_(0.0, 0.05)
+        model.pose_heads.center_embed.layers[-1].weight.normal_(0.0, 0.05)
+    path = export_onnx(model, tmp_path_factory.mktemp("onnx") / "model.onnx", (HEIGHT, WIDTH), "test-7")
+    return model, path
+
+
+def inputs(batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+    generator = torch.Generator().manual_seed(batch)
+    images = torch.randn(batch, 3, HEIGHT, WIDTH, generator=generator)
+    intrinsics = torch.stack([default_intrinsics(HEIGHT, WIDTH, 250.0 + 100 * i) for i in range(batch)])
+    intrinsics[:, 0, 2] += 7.0  # an off-centre principal point
+    return images, intrinsics
+
+
+@pytest.mark.parametrize("batch", [1, 2])
+def test_onnxruntime_matches_pytorch(exported, batch):
+    model, path = exported
+    images, intrinsics = inputs(batch)
+    with torch.no_grad():
+        expected = dict(zip(OUTPUT_NAMES, DetectionModel(model, 100)(images, intrinsics), strict=True))
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = dict(
+        zip(
+            OUTPUT_NAMES,
+            session.run(None, {"images": images.numpy(), "intrinsics": intrinsics.numpy()}),
+            strict=True,
+        )
+    )
+    assert got["boxes"].shape == (batch, 100, 4) and got["labels"].dtype == np.int64
+    np.testing.assert_array_equal(got["labels"], expected["labels"].numpy())
+    np.testing.assert_allclose(got["scores"], expected["scores"].numpy(), atol=1e-4)
+    np.testing.assert_allclose(got["boxes"], expected["boxes"].numpy(), atol=1e-4)
+    np.testing.assert_allclose(got["rotations"], expected["rotations"].numpy(), atol=1e-4)
+    np.testing.assert_allclose(got["translations"], expected["translations"].numpy(), rtol=1e-4, atol=1e-7)
+
+
+def test_graph_is_deployable_and_carries_metadata(exported):
+    model, path = exported
+    proto = onnx.load(str(path))
+    assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    assert unsupported_ops(proto) == set()
+    assert [i.name for i in proto.graph.input] == ["images", "intrinsics"]
+    assert [o.name for o in proto.graph.output] == list(OUTPUT_NAMES)
+    assert proto.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert meta["tinypose.format_version"] == "1"
+    assert meta["tinypose.model_version"] == "test-7"
+    assert json.loads(meta["tinypose.class_names"]) == list(model.config.class_names)
+    assert (meta["tinypose.input_height"], meta["tinypose.input_width"]) == (str(HEIGHT), str(WIDTH))
+    assert json.loads(meta["tinypose.image_mean"]) == list(model.config.image_mean)
+    assert json.loads(meta["tinypose.image_std"]) == list(model.config.image_std)
+    assert meta["tinypose.num_select"] == "100"
+    assert len(json.loads(meta["tinypose.pad_rgb"])) == 3
+    assert json.loads(meta["tinypose.config"])["input_height"] == HEIGHT
+
+
+def run_command(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return args.run(args)
+
+
+def test_export_command_random_init(tmp_path, capsys):
+    output = tmp_path / "x.onnx"
+    argv = ["export", "--random-init", "--output", str(output), "--height", "192", "--width", "256"]
+    assert run_command(argv) == 0
+    assert "wrote" in capsys.readouterr().out
+    session = ort.InferenceSession(str(output), providers=["CPUExecutionProvider"])
+    images, intrinsics = inputs(1)
+    scores, labels, boxes, rotations, translations = session.run(
+        None, {"images": images.numpy(), "intrinsics": intrinsics.numpy()}
+    )
+    assert (
+        scores.shape == (1, 100) and rotations.shape == (1, 100, 3, 3) and translations.shape == (1, 100, 3)
+    )
+    assert np.all(translations[..., 2] > 0)
+
+
+def test_info_command(capsys):
+    assert run_command(["info", "--height", "192", "--width", "256"]) == 0
+    out = capsys.readouterr().out
+    assert "11,999,831" in out  # 21 classes, 13 groups, with pose heads
+    assert "9,236,075" in out
+    assert "GFLOPs (= 2 x MAC)" in out and "GMACs" in out
