@@ -77,4 +77,7 @@ class Projector(nn.Module):
         )
 
     def forward(self, features: list[torch.Tensor]) -> torch.Tensor:
-        return self.stages[0](torch.cat(features, dim=1))
+        # Channels-last: oneDNN's native conv layout (no reorder per conv), and the closing LayerNorm and the
+        # decoder's (B, h*w, C) memory become views instead of copies.
+        stacked = torch.cat(features, dim=1).contiguous(memory_format=torch.channels_last)
+        return self.stages[0](stacked)

@@ -80,13 +80,15 @@ class Transformer(nn.Module):
             )
         topk = self.num_queries
         boxes, logits = [], []
+        batch_proposals = proposals[None].expand(memory.shape[0], -1, -1)
         for group in range(num_groups):
             features = self.enc_output_norm[group](self.enc_output[group](memory))
             scores = self.enc_out_class_embed[group](features)
-            group_boxes = reparam_boxes(self.enc_out_bbox_embed[group](features), proposals[None])
             index = torch.topk(scores.max(-1)[0], topk, dim=1)[1]
-            boxes.append(torch.gather(group_boxes, 1, index[..., None].expand(-1, -1, 4)))
+            # The box head is row-wise, so it runs on the k selected tokens only (not on all h*w).
             selected = torch.gather(features, 1, index[..., None].expand(-1, -1, features.shape[-1]))
+            anchors = torch.gather(batch_proposals, 1, index[..., None].expand(-1, -1, 4))
+            boxes.append(reparam_boxes(self.enc_out_bbox_embed[group](selected), anchors))
             logits.append(self.enc_out_class_embed[group](selected))
         enc_boxes = torch.cat(boxes, 1)
         return enc_boxes.detach(), torch.cat(logits, 1), enc_boxes

@@ -42,6 +42,28 @@ class CAEAttention(nn.Module):
         return self.proj(out.transpose(1, 2).reshape(batch, tokens, dim))
 
 
+# oneDNN applies the bias and the exact (erf) GELU as post-ops of the fc1 GEMM, on the output while it is in
+# cache: the separate bias copy and GELU pass over the (tokens, 768) activation cost a memory round trip
+# each on a 2-core VM (~2 ms per block at 640x640). The result is bit-identical to F.gelu(F.linear(...)).
+FUSED_LINEAR_GELU = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+
+
+def eager_cpu_inference(x: torch.Tensor) -> bool:
+    """Float32 CPU inference outside tracing: where fused kernels and caches may replace eager op chains.
+
+    oneDNN's fused ops have no autograd formula and no ONNX symbolic, and a cache would be baked into a
+    trace, so training, tracing and export keep the plain ops.
+    """
+    return (
+        x.device.type == "cpu"
+        and x.dtype == torch.float32
+        and not torch.is_grad_enabled()
+        and not torch.jit.is_tracing()
+        and not torch.jit.is_scripting()
+        and not torch.onnx.is_in_onnx_export()
+    )
+
+
 class Mlp(nn.Module):
     """fc1 -> GELU -> fc2 (timm's `Mlp` keys)."""
 
@@ -52,6 +74,9 @@ class Mlp(nn.Module):
         self.fc2 = nn.Linear(hidden, dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if FUSED_LINEAR_GELU and eager_cpu_inference(x):
+            hidden = torch.ops.mkldnn._linear_pointwise(x, self.fc1.weight, self.fc1.bias, "gelu", [], "none")
+            return self.fc2(hidden)
         return self.fc2(self.act(self.fc1(x)))
 
 
@@ -89,7 +114,8 @@ class PatchEmbed(nn.Module):
 
 
 class ViTEncoder(nn.Module):
-    """Returns the raw outputs of the configured blocks as (B, C, H/16, W/16) maps (no final norm)."""
+    """Returns the raw outputs of the configured blocks as (B, C, H/16, W/16) maps (no final norm), stored
+    channels-last (`torch.channels_last`)."""
 
     def __init__(self, config: EncoderConfig) -> None:
         super().__init__()
@@ -110,6 +136,7 @@ class ViTEncoder(nn.Module):
         )
         # Set by `freeze_position_embedding` for export: a fixed-size graph needs no bicubic Resize op.
         self.register_buffer("frozen_pos_embed", None, persistent=False)
+        self._pos_embed_cache: tuple[tuple[int, int, int, int], torch.Tensor] | None = None
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -127,11 +154,20 @@ class ViTEncoder(nn.Module):
         """The 14 x 14 pretraining grid (cls slot dropped) resized bicubically to (1, h, w, C)."""
         if self.frozen_pos_embed is not None and tuple(self.frozen_pos_embed.shape[1:3]) == (h, w):
             return self.frozen_pos_embed
+        # In inference the resize (2.5 ms at 640x640) is cached per grid size; the parameter's version
+        # counter and storage invalidate it when weights are loaded or changed in place.
+        cacheable = eager_cpu_inference(self.pos_embed)
+        key = (h, w, self.pos_embed._version, self.pos_embed.data_ptr())
+        if cacheable and self._pos_embed_cache is not None and self._pos_embed_cache[0] == key:
+            return self._pos_embed_cache[1]
         grid = int(round((self.pos_embed.shape[1] - 1) ** 0.5))
         pos = self.pos_embed[:, 1:].reshape(1, grid, grid, -1).permute(0, 3, 1, 2)
         if (h, w) != (grid, grid):
             pos = F.interpolate(pos, size=(h, w), mode="bicubic", align_corners=False)
-        return pos.permute(0, 2, 3, 1)
+        pos = pos.permute(0, 2, 3, 1)
+        if cacheable:
+            self._pos_embed_cache = (key, pos)
+        return pos
 
     def freeze_position_embedding(self, h: int, w: int) -> None:
         """Precompute the resized embedding for one token grid (used by the exporter)."""
@@ -154,6 +190,8 @@ class ViTEncoder(nn.Module):
         for index, block in enumerate(self.blocks):
             x = block(x, side * side)
             if index in self.config.out_feature_indexes:
-                spatial = x.reshape(batch, side, side, wh, ww, dim).permute(0, 5, 1, 3, 2, 4)
-                features.append(spatial.reshape(batch, dim, h, w))
+                # Un-partition into a (B, h, w, C) buffer and hand it on as a channels-last (B, C, h, w)
+                # view: the projector's convolutions run channels-last and need no layout reorder.
+                spatial = x.reshape(batch, side, side, wh, ww, dim).permute(0, 1, 3, 2, 4, 5)
+                features.append(spatial.reshape(batch, h, w, dim).permute(0, 3, 1, 2))
         return features
