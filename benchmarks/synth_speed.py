@@ -1,0 +1,78 @@
+"""Speed of `tinypose synth` at 640x480 with 3-6 YCB-V objects, all BOP files written.
+
+Baselines in the same run: render-only (the GL passes without compositing or files) in one process, then
+the full pipeline with 1 and with 2 worker processes. Prints images/s and the ratios. The machine may be
+shared: run it on an idle one for numbers to quote.
+
+    python benchmarks/synth_speed.py [--images 120] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from training.synthesis.config import preset  # noqa: E402
+from training.synthesis.generate import generate  # noqa: E402
+
+
+def render_only(images: int) -> float:
+    """Images/s of sampling + main pass + silhouette passes in one process, nothing written."""
+    from training.synthesis.generate import ImageMaker, load_objects
+
+    config = preset("default")
+    models, _ = load_objects(config)
+    with tempfile.TemporaryDirectory() as tmp:
+        maker = ImageMaker(config, models, Path(tmp))
+        for i in range(3):  # warm-up
+            maker.render_frame(maker.sampler.sample(np.random.default_rng([9, i])), np.random.default_rng(0))
+        start = time.perf_counter()
+        for i in range(images):
+            rng = np.random.default_rng([0, 0, i])
+            maker.render_frame(maker.sampler.sample(rng), rng)
+        rate = images / (time.perf_counter() - start)
+        maker.renderer.release()
+    return rate
+
+
+def full(images: int, workers: int) -> dict:
+    config = preset("default")
+    config.images_per_scene = images
+    config.workers = workers
+    with tempfile.TemporaryDirectory() as tmp:
+        return generate(config, tmp, progress=False)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--images", type=int, default=120)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    # The multi-worker run goes first: it forks, which is only safe before this process makes a GL context.
+    multi = full(args.images, args.workers)
+    single = full(args.images, 1)
+    render = render_only(args.images)
+    print(f"640x480, 3-6 YCB-V objects, {args.images} images per run")
+    print(f"render only, 1 process        : {render:6.1f} img/s")
+    print(
+        f"full pipeline, 1 worker       : {single['images_per_s']:6.1f} img/s  "
+        f"({single['images_per_s'] / render:.2f}x render-only)"
+    )
+    print(
+        f"full pipeline, {args.workers} workers      : {multi['images_per_s']:6.1f} img/s  "
+        f"({multi['images_per_s'] / single['images_per_s']:.2f}x 1 worker; "
+        f"wall {multi['seconds']:.1f} s incl. "
+        f"{multi['setup_seconds']:.1f} s setup)"
+    )
+    print(f"visible pixels missing from the 3x-canvas masks (folded in): {single['mask_pixels_added']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,152 @@
+"""Typed settings of the synthetic generator and its presets (`default`, and `ci`: tiny and fast)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from model.errors import ConfigError
+
+YCBV_CAMERA = (1066.778, 1067.487, 312.9869, 241.3109, 640, 480)
+
+
+@dataclass
+class CameraConfig:
+    """Nominal pinhole camera and its per-image jitter."""
+
+    fx: float = YCBV_CAMERA[0]
+    fy: float = YCBV_CAMERA[1]
+    cx: float = YCBV_CAMERA[2]
+    cy: float = YCBV_CAMERA[3]
+    width: int = YCBV_CAMERA[4]
+    height: int = YCBV_CAMERA[5]
+    focal_jitter: float = 0.05  # relative, uniform in [1 - j, 1 + j], same factor-ish for fx and fy
+    aspect_jitter: float = 0.005  # extra relative fy/fx change
+    principal_jitter_px: float = 8.0  # uniform shift of cx, cy
+    depth_scale: float = 0.1  # depth PNG value * depth_scale = mm (YCB-V uses 0.1)
+
+    @classmethod
+    def parse(cls, text: str) -> CameraConfig:
+        """`fx,fy,cx,cy,width,height` as given to --camera."""
+        parts = text.split(",")
+        if len(parts) != 6:
+            raise ConfigError(f"--camera wants fx,fy,cx,cy,width,height; got {text!r}")
+        try:
+            fx, fy, cx, cy = (float(p) for p in parts[:4])
+            width, height = int(parts[4]), int(parts[5])
+        except ValueError as err:
+            raise ConfigError(f"--camera: not a number in {text!r}") from err
+        if fx <= 0 or fy <= 0 or width < 8 or height < 8:
+            raise ConfigError(f"--camera: focal lengths must be > 0 and the image at least 8x8, got {text!r}")
+        return cls(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
+
+
+@dataclass
+class SceneConfig:
+    """What goes into one image."""
+
+    min_objects: int = 3
+    max_objects: int = 6
+    allow_repeats: bool = False  # the same object twice in one image (YCB-V never does)
+    tz_range_mm: tuple[float, float] = (600.0, 1250.0)
+    centre_margin: float = 0.05  # object centres project inside the image, this fraction away from its edges
+    min_centre_gap: float = 0.35  # 3D centres at least this fraction of (r1 + r2) apart
+    min_distractors: int = 1
+    max_distractors: int = 4
+    distractor_size_mm: tuple[float, float] = (30.0, 140.0)
+    occluder_probability: float = (
+        0.35  # per image: a distractor in front of an object, between it and the camera
+    )
+
+
+@dataclass
+class LightingConfig:
+    """Light and material response, drawn per image (light) and per instance (material)."""
+
+    ambient_range: tuple[float, float] = (0.15, 0.55)
+    diffuse_range: tuple[float, float] = (0.45, 0.95)
+    specular_range: tuple[float, float] = (0.0, 0.45)
+    shininess_range: tuple[float, float] = (4.0, 80.0)
+    light_colour_jitter: float = 0.15
+    light_elevation_deg: tuple[float, float] = (10.0, 85.0)  # angle above the image plane, towards the camera
+
+
+@dataclass
+class BackgroundConfig:
+    """Procedural backgrounds, and optionally photos from a folder (used with `image_probability`)."""
+
+    image_dir: str | None = None
+    image_probability: float = 0.7
+
+
+@dataclass
+class PostConfig:
+    """Sensor effects applied to the final RGB."""
+
+    noise_std_range: tuple[float, float] = (0.0, 4.0)  # uint8 units
+    blur_probability: float = 0.3
+    jpeg_quality: int = 95
+
+
+@dataclass
+class SynthConfig:
+    """Everything `tinypose synth` needs besides the output folder."""
+
+    objects: str = "ycbv"  # "ycbv", "ycbv:1,5,13" or a folder of meshes
+    mesh_units: str = "auto"
+    symmetries_file: str | None = None  # models_info-like JSON for user meshes
+    split: str = "train_synth"
+    scenes: int = 1
+    images_per_scene: int = 100
+    seed: int = 0
+    workers: int = 1
+    appearance_seed: int = 0
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    lighting: LightingConfig = field(default_factory=LightingConfig)
+    background: BackgroundConfig = field(default_factory=BackgroundConfig)
+    post: PostConfig = field(default_factory=PostConfig)
+
+    def validate(self) -> None:
+        s = self.scene
+        if self.scenes < 1 or self.images_per_scene < 1:
+            raise ConfigError(
+                f"--scenes and --images-per-scene must be >= 1, got {self.scenes}, {self.images_per_scene}"
+            )
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+        if not 1 <= s.min_objects <= s.max_objects:
+            raise ConfigError(
+                "scene.min_objects/max_objects must satisfy 1 <= min <= max, "
+                f"got {s.min_objects}, {s.max_objects}"
+            )
+        if not 0 < s.tz_range_mm[0] <= s.tz_range_mm[1]:
+            raise ConfigError(f"scene.tz_range_mm must be increasing and positive, got {s.tz_range_mm}")
+        if self.camera.depth_scale <= 0:
+            raise ConfigError(f"camera.depth_scale must be > 0, got {self.camera.depth_scale}")
+        if not 1 <= self.post.jpeg_quality <= 100:
+            raise ConfigError(f"post.jpeg_quality must be 1..100, got {self.post.jpeg_quality}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def preset(name: str) -> SynthConfig:
+    """`default`: YCB-V camera at 640x480, 3-6 objects. `ci`: 128x96 images (K scaled by 0.2), 2-3 objects,
+    few distractors, for tests that finish in seconds."""
+    if name == "default":
+        return SynthConfig()
+    if name == "ci":
+        f = 0.2
+        cam = CameraConfig(
+            fx=YCBV_CAMERA[0] * f,
+            fy=YCBV_CAMERA[1] * f,
+            cx=YCBV_CAMERA[2] * f,
+            cy=YCBV_CAMERA[3] * f,
+            width=128,
+            height=96,
+            principal_jitter_px=1.5,
+        )
+        scene = SceneConfig(min_objects=2, max_objects=3, min_distractors=0, max_distractors=2)
+        return SynthConfig(camera=cam, scene=scene, images_per_scene=4)
+    raise ConfigError(f"--preset must be 'default' or 'ci', got {name!r}")
