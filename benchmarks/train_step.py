@@ -2,7 +2,14 @@
 
 Target: <= 2.0 s (LW-DETR's reference implementation: 4.3 s on this 2-core machine). The baseline measured
 in the same run is the forward pass alone in training mode, so the printed ratio says what the matcher,
-the losses, the backward pass and the optimiser add on top. Run: `python benchmarks/train_step.py`.
+the losses, the backward pass and the optimiser add on top. Run: `python benchmarks/train_step.py`;
+`--profile` prints where the time goes (torch.profiler, forward+loss and backward+step apart, by self CPU).
+
+Measured (2026-12, 2 shared cores, AVX2, interleaved with the pre-optimisation tree): 4.3 s -> 3.9 s at
+640; 1.92 s -> 1.72 s at 320x320, batch 4, 4 groups. The 2.0 s target is below this machine's floor for
+the unchanged computation: the matrix products (decoder FFN over 2 x 1300 queries, ViT, heads; ~80 GFLOP/s,
+MKL's peak here), the flash attention of the three global ViT blocks over 1600 tokens and the projector's
+convolutions alone take ~3.3 s of self CPU per step.
 """
 
 from __future__ import annotations
@@ -46,6 +53,29 @@ def synthetic_batch(batch: int, size: int, objects: int, num_classes: int, point
     return images, K, targets
 
 
+def profile_step(model, criterion, optimizer, images, K, targets, size: int, rows: int = 25) -> None:
+    """One warmed-up step under torch.profiler: forward + loss, then backward + clipping + AdamW."""
+    from torch.profiler import ProfilerActivity, profile
+
+    def forward_loss() -> torch.Tensor:
+        return criterion(model(images, K), targets, (size, size)).total
+
+    def backward_step(loss: torch.Tensor) -> None:
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 0.1)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+
+    backward_step(forward_loss())  # warm-up
+    with profile(activities=[ProfilerActivity.CPU]) as forward_profile:
+        loss = forward_loss()
+    with profile(activities=[ProfilerActivity.CPU]) as backward_profile:
+        backward_step(loss)
+    for name, result in (("forward + loss", forward_profile), ("backward + step", backward_profile)):
+        print(f"== {name} ==")
+        print(result.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=640)
@@ -54,6 +84,7 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=4, help="ground-truth objects per image")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--profile", action="store_true", help="print a torch.profiler table of one step")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     config = ModelConfig(input_height=args.size, input_width=args.size, group_detr=args.groups)
@@ -83,6 +114,9 @@ def main() -> None:
             times.append(time.perf_counter() - start)
         return times
 
+    if args.profile:
+        profile_step(model, criterion, optimizer, images, K, targets, args.size)
+        return
     base = timed(forward_only)
     step = timed(train_step)
     median_base, median_step = statistics.median(base), statistics.median(step)

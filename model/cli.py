@@ -109,7 +109,12 @@ def run_export(args: argparse.Namespace) -> int:
         else "untrained-random-init"
     )
     path = export_onnx(
-        model, args.output, input_hw, model_version=version, native_layer_norm=args.native_layernorm
+        model,
+        args.output,
+        input_hw,
+        model_version=version,
+        native_layer_norm=args.native_layernorm,
+        objects=checkpoint.metadata if checkpoint else None,
     )
     missing = unsupported_ops(path)
     print(

@@ -16,6 +16,7 @@ from torch import nn
 from model.config import DecoderConfig
 from model.deformable_attention import MSDeformAttn
 from model.heads import MLP
+from model.vit import scaled_dot_product_attention
 
 
 class PackedSelfAttention(nn.Module):
@@ -42,7 +43,7 @@ class PackedSelfAttention(nn.Module):
         qk = F.linear(query_key, w_qk, b_qk).view(batch, tokens, 2, self.num_heads, head_dim)
         qk = qk.permute(2, 0, 3, 1, 4)
         v = F.linear(value, w_v, b_v).view(batch, tokens, self.num_heads, head_dim).transpose(1, 2)
-        out = F.scaled_dot_product_attention(qk[0], qk[1], v, scale=head_dim**-0.5)
+        out = scaled_dot_product_attention(qk[0], qk[1], v, head_dim**-0.5)
         return self.out_proj(out.transpose(1, 2).reshape(batch, tokens, dim))
 
 

@@ -195,9 +195,22 @@ def prepare_for_export(
     return DetectionModel(network, num_select).eval()
 
 
-def export_metadata(config: ModelConfig, model_version: str) -> dict[str, str]:
-    """The `tinypose.*` metadata_props: everything the torch-free service needs besides the graph."""
-    return {
+# Checkpoint metadata carried into the ONNX file when present: the BOP object id of each class and each
+# object's model box in metres (min corner and size), so the service can draw true 3D boxes and name objects.
+OBJECT_METADATA_KEYS = ("obj_ids", "object_box_min_m", "object_box_size_m", "diameters_m")
+
+
+def export_metadata(config: ModelConfig, model_version: str, objects: dict | None = None) -> dict[str, str]:
+    """The `tinypose.*` metadata_props: everything the torch-free service needs besides the graph.
+
+    `objects` is the checkpoint's metadata; its `OBJECT_METADATA_KEYS` entries are written as JSON.
+    """
+    extra = {
+        f"tinypose.{key}": json.dumps(objects[key])
+        for key in OBJECT_METADATA_KEYS
+        if objects and key in objects
+    }
+    return extra | {
         "tinypose.format_version": METADATA_FORMAT_VERSION,
         "tinypose.model_name": f"tinydetr-pose-{config.name}",
         "tinypose.model_version": model_version,
@@ -219,6 +232,7 @@ def export_onnx(
     model_version: str = "untrained",
     native_layer_norm: bool = False,
     opset: int = OPSET,
+    objects: dict | None = None,
 ) -> Path:
     """Export `model` (a TinyDETRPose) with decoding to one ONNX file and write the metadata.
 
@@ -253,7 +267,7 @@ def export_onnx(
             dynamo=False,
         )
     proto = onnx.load(str(tmp))
-    for key, value in export_metadata(config, model_version).items():
+    for key, value in export_metadata(config, model_version, objects).items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     proto.producer_name = "tinydetr-pose"

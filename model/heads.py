@@ -40,6 +40,58 @@ class MLP(nn.Module):
         nn.init.zeros_(self.layers[-1].bias)
 
 
+class _MatchedRowsBackward(torch.autograd.Function):
+    """y = module(x) for a row-wise module, whose backward runs on the rows with a non-zero gradient only.
+
+    The box and pose losses read the matched queries only (one per object and group: 52 of 1300 queries
+    for an image with 4 objects and 13 groups), so the gradient reaching these heads is zero on every other
+    row; a plain backward would still multiply all of them. Forward runs without a graph; backward
+    recomputes the module on the non-zero rows and differentiates there: the same gradients (zero rows add
+    exactly nothing), at a fraction of the cost.
+    """
+
+    @staticmethod
+    def forward(ctx, module: nn.Module, x: torch.Tensor, *parameters: torch.Tensor) -> torch.Tensor:
+        ctx.module = module
+        ctx.save_for_backward(x, *parameters)
+        with torch.no_grad():
+            return module(x)
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor):
+        x, *parameters = ctx.saved_tensors
+        flat_grad = grad_output.reshape(-1, grad_output.shape[-1])
+        rows = flat_grad.ne(0).any(-1).nonzero().squeeze(1)
+        flat_x = x.reshape(-1, x.shape[-1])
+        inputs = flat_x[rows].detach().requires_grad_(True)
+        with torch.enable_grad():
+            output = ctx.module(inputs)
+        grads = torch.autograd.grad(output, [inputs, *parameters], flat_grad[rows], allow_unused=True)
+        grad_x = torch.zeros_like(flat_x).index_copy_(0, rows, grads[0]).view_as(x)
+        return (None, grad_x, *grads[1:])
+
+
+def matched_rows_head(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """module(x) for a head whose loss reads few rows (box, pose); see `_MatchedRowsBackward`.
+
+    Only in CPU training outside tracing and autocast: the row search would sync a GPU, and inference,
+    tracing and export keep the plain call.
+    """
+    if (
+        x.device.type != "cpu"
+        or not torch.is_grad_enabled()
+        or torch.is_autocast_enabled("cpu")
+        or torch.jit.is_tracing()
+        or torch.jit.is_scripting()
+        or torch.onnx.is_in_onnx_export()
+    ):
+        return module(x)
+    parameters = [p for p in module.parameters() if p.requires_grad]
+    if not parameters and not x.requires_grad:
+        return module(x)
+    return _MatchedRowsBackward.apply(module, x, *parameters)
+
+
 PRIOR_PROBABILITY = 0.01
 
 
@@ -85,7 +137,7 @@ class PoseHeads(nn.Module):
         self, hs: torch.Tensor, reference: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """hs (..., Q, C), reference boxes (..., Q, 4) -> rot6d (..., Q, 6), centre (..., Q, 2), log depth."""
-        rot6d = self.rotation_embed(hs)
-        centers = reference[..., :2] + self.center_embed(hs) * reference[..., 2:]
-        log_depth = self.depth_embed(hs).squeeze(-1)
+        rot6d = matched_rows_head(self.rotation_embed, hs)
+        centers = reference[..., :2] + matched_rows_head(self.center_embed, hs) * reference[..., 2:]
+        log_depth = matched_rows_head(self.depth_embed, hs).squeeze(-1)
         return rot6d, centers, log_depth

@@ -13,7 +13,7 @@ from torch import nn
 
 from model import geometry
 from model.config import ModelConfig
-from model.heads import PoseHeads, make_box_head, make_class_head, reparam_boxes
+from model.heads import PoseHeads, make_box_head, make_class_head, matched_rows_head, reparam_boxes
 from model.projector import Projector
 from model.two_stage import Transformer
 from model.vit import ViTEncoder
@@ -93,7 +93,7 @@ class TinyDETRPose(nn.Module):
         )
         return {
             "pred_logits": self.class_embed(hs),
-            "pred_boxes": reparam_boxes(self.bbox_embed(hs), references),
+            "pred_boxes": reparam_boxes(matched_rows_head(self.bbox_embed, hs), references),
             "pred_rot6d": rot6d,
             "pred_rotations": rotations,
             "pred_centers": centers,

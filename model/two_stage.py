@@ -81,17 +81,31 @@ class Transformer(nn.Module):
         topk = self.num_queries
         boxes, logits = [], []
         batch_proposals = proposals[None].expand(memory.shape[0], -1, -1)
+        # Only the k selected tokens reach the loss (the scores just rank), so with autograd on, all h*w
+        # tokens are scored without a graph and the row-wise projection is recomputed, with gradient, on the
+        # selected ones: the same values and gradients without a backward pass over h*w rows x 13 groups.
+        tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+        recompute = torch.is_grad_enabled() and not tracing
         for group in range(num_groups):
-            features = self.enc_output_norm[group](self.enc_output[group](memory))
-            scores = self.enc_out_class_embed[group](features)
-            index = torch.topk(scores.max(-1)[0], topk, dim=1)[1]
+            with torch.set_grad_enabled(not recompute):
+                features = self._project(group, memory)
+                scores = self.enc_out_class_embed[group](features)
+                index = torch.topk(scores.max(-1)[0], topk, dim=1)[1]
+            if recompute:
+                gathered = torch.gather(memory, 1, index[..., None].expand(-1, -1, memory.shape[-1]))
+                selected = self._project(group, gathered)
+            else:
+                selected = torch.gather(features, 1, index[..., None].expand(-1, -1, features.shape[-1]))
             # The box head is row-wise, so it runs on the k selected tokens only (not on all h*w).
-            selected = torch.gather(features, 1, index[..., None].expand(-1, -1, features.shape[-1]))
             anchors = torch.gather(batch_proposals, 1, index[..., None].expand(-1, -1, 4))
             boxes.append(reparam_boxes(self.enc_out_bbox_embed[group](selected), anchors))
             logits.append(self.enc_out_class_embed[group](selected))
         enc_boxes = torch.cat(boxes, 1)
         return enc_boxes.detach(), torch.cat(logits, 1), enc_boxes
+
+    def _project(self, group: int, tokens: torch.Tensor) -> torch.Tensor:
+        """The row-wise memory -> proposal-feature map of one group: LayerNorm(Linear(tokens))."""
+        return self.enc_output_norm[group](self.enc_output[group](tokens))
 
     def forward(
         self,

@@ -20,6 +20,32 @@ from model.config import EncoderConfig
 LAYER_NORM_EPS = 1e-6
 
 
+# Up to this many tokens the explicit softmax(q k^T) v trains faster on the CPU than SDPA's flash kernel,
+# whose backward recomputes the probabilities block by block (forward + backward, 2 threads: 4 x 4 windows
+# of 100 tokens 1.3x, the decoder's 100-query groups 1.25x); global attention over 400 - 1600 tokens is
+# 1.15 - 1.7x faster through SDPA.
+EXPLICIT_ATTENTION_MAX_TOKENS = 128
+
+
+def scaled_dot_product_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, scale: float
+) -> torch.Tensor:
+    """softmax(q k^T * scale) v over (..., tokens, head_dim): SDPA, or the same product written out for
+    short sequences in CPU training (inference, tracing and export always take SDPA)."""
+    explicit = (
+        q.device.type == "cpu"
+        and q.shape[-2] <= EXPLICIT_ATTENTION_MAX_TOKENS
+        and k.shape[-2] <= EXPLICIT_ATTENTION_MAX_TOKENS
+        and torch.is_grad_enabled()
+        and not torch.jit.is_tracing()
+        and not torch.jit.is_scripting()
+        and not torch.onnx.is_in_onnx_export()
+    )
+    if explicit:
+        return torch.matmul(q * scale, k.transpose(-1, -2)).softmax(-1).matmul(v)
+    return F.scaled_dot_product_attention(q, k, v, scale=scale)
+
+
 class CAEAttention(nn.Module):
     """Multi-head self-attention with CAE biases: q and v have a bias, k has none."""
 
@@ -38,7 +64,7 @@ class CAEAttention(nn.Module):
         qkv = F.linear(x, self.qkv.weight, bias)
         qkv = qkv.reshape(batch, tokens, 3, self.num_heads, dim // self.num_heads).permute(2, 0, 3, 1, 4)
         # An explicit scale keeps the exported graph from computing 1/sqrt(d) from runtime shapes.
-        out = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], scale=self.scale)
+        out = scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], self.scale)
         return self.proj(out.transpose(1, 2).reshape(batch, tokens, dim))
 
 

@@ -29,11 +29,17 @@ class ModelEMA:
         self.updates += 1
         decay = self.current_decay()
         source = model.state_dict()
+        averaged, current = [], []
         for name, value in self.module.state_dict().items():
             if value.dtype.is_floating_point:
-                value.mul_(decay).add_(source[name].detach(), alpha=1 - decay)
+                averaged.append(value)
+                current.append(source[name].detach())
             else:
                 value.copy_(source[name])
+        if averaged:
+            # One multi-tensor kernel per op instead of two small ops per tensor (~370 tensors per step).
+            torch._foreach_mul_(averaged, decay)
+            torch._foreach_add_(averaged, current, alpha=1 - decay)
 
     def state_dict(self) -> dict:
         return {"module": self.module.state_dict(), "updates": self.updates}

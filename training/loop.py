@@ -363,8 +363,24 @@ class Trainer:
         return checkpoint_dict(
             weights,
             self.config.model,
-            {"run": self.config.name, "step": self.state.step, "epoch": self.state.epoch},
+            {
+                "run": self.config.name,
+                "step": self.state.step,
+                "epoch": self.state.epoch,
+                **self._object_metadata(),
+            },
         )
+
+    def _object_metadata(self) -> dict:
+        """Class index -> BOP object id and each object's model box (metres), for evaluation and serving."""
+        obj_ids = sorted(self.bundle.label_map, key=self.bundle.label_map.__getitem__)
+        models = self.bundle.models
+        return {
+            "obj_ids": obj_ids,
+            "object_box_min_m": [models[i].bbox_min_m().tolist() for i in obj_ids],
+            "object_box_size_m": [models[i].bbox_size_m().tolist() for i in obj_ids],
+            "diameters_m": [float(models[i].diameter_m) for i in obj_ids],
+        }
 
     def save_last(self) -> None:
         if not self.dist.is_main:

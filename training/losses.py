@@ -106,19 +106,43 @@ def oks_center_loss(
     return (1 - torch.exp(-d2 / (2 * sigma**2 * area.clamp(min=1e-12)))).sum()
 
 
+# Instances per nearest-neighbour block: 8 x (512 x 512) float32 distances = 8 MiB stay in the CPU cache
+# between the matrix product and the argmin; one (n, P, P) block for all n is 2.5x slower (memory-bound).
+NEAREST_CHUNK = 8
+
+
+def nearest_neighbour_index(queries: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """(n, P, 3), (n, M, 3) -> (n, P): index of each query's nearest candidate, without gradient.
+
+    argmin_j |q - c_j|^2 = argmin_j (|c_j|^2 - 2 q.c_j): one fused baddbmm per block, no |q|^2, clamp or
+    sqrt (monotonic, so the argmin is the one of the distance).
+    """
+    with torch.no_grad():
+        queries, candidates = queries.detach(), candidates.detach()
+        norms = candidates.pow(2).sum(-1)[:, None, :]
+        transposed = candidates.transpose(1, 2)
+        nearest = torch.empty(queries.shape[:2], dtype=torch.int64, device=queries.device)
+        for start in range(0, queries.shape[0], NEAREST_CHUNK):
+            block = slice(start, start + NEAREST_CHUNK)
+            scores = torch.baddbmm(norms[block], queries[block], transposed[block], alpha=-2.0)
+            torch.argmin(scores, -1, out=nearest[block])
+        return nearest
+
+
 def adds_distance(
     pred_R: torch.Tensor, pred_t: torch.Tensor, gt_R: torch.Tensor, gt_t: torch.Tensor, points: torch.Tensor
 ) -> torch.Tensor:
     """ADD-S per instance (n,): for each ground-truth model point, the distance to the nearest predicted one.
 
     R (n, 3, 3), t (n, 3), points (n, P, 3) in the model frame (metres). The nearest neighbour is searched
-    without gradient (an (n, P, P) matrix) and the gradient flows through the chosen pairs only, which is the
-    gradient of the min, at P x 3 memory instead of P x P.
+    without gradient and the gradient flows through the chosen pairs only, which is the gradient of the min,
+    at P x 3 memory instead of P x P. The search runs relative to the predicted translation (distances do not
+    change under a common shift), which keeps the squared norms of the expanded distance small.
     """
-    pred_points = points @ pred_R.transpose(-1, -2) + pred_t[:, None, :]
+    rotated = points @ pred_R.transpose(-1, -2)
+    pred_points = rotated + pred_t[:, None, :]
     gt_points = points @ gt_R.transpose(-1, -2) + gt_t[:, None, :]
-    with torch.no_grad():
-        nearest = torch.cdist(gt_points.detach(), pred_points.detach()).argmin(-1)
+    nearest = nearest_neighbour_index(gt_points - pred_t[:, None, :], rotated)
     matched = torch.gather(pred_points, 1, nearest[..., None].expand(-1, -1, 3))
     return (matched - gt_points).norm(dim=-1).mean(-1)
 

@@ -60,11 +60,22 @@ def parameter_groups(model: torch.nn.Module, config: OptimConfig, encoder_depth:
     return list(groups.values())
 
 
+FUSED_DEVICES = ("cpu", "cuda")
+
+
 def build_optimizer(model: torch.nn.Module, config: OptimConfig, encoder_depth: int) -> torch.optim.AdamW:
+    """AdamW over `parameter_groups`; the fused kernel (one pass per tensor, the same update rule) where the
+    parameters allow it: on the 2-core CPU the per-tensor op chain of the default path costs 3x more."""
     groups = parameter_groups(model, config, encoder_depth)
     for group in groups:
         group.pop("names")
-    return torch.optim.AdamW(groups, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
+    parameters = [p for group in groups for p in group["params"]]
+    fused = bool(parameters) and all(
+        p.device.type in FUSED_DEVICES and p.dtype.is_floating_point for p in parameters
+    )
+    return torch.optim.AdamW(
+        groups, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay, fused=fused or None
+    )
 
 
 def lr_factor(step: int, total_steps: int, config: OptimConfig) -> float:
