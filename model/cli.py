@@ -43,6 +43,20 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="keep ONNX LayerNormalization (needs TensorRT >= 8.6); by default it is written out",
     )
+    parser.add_argument(
+        "--fp16-weights",
+        action="store_true",
+        help="store the weights as float16 (half the file; computation stays float32)",
+    )
+    parser.add_argument(
+        "--validate",
+        type=Path,
+        metavar="DATA",
+        help="BOP dataset root: evaluate the engine and the checkpoint on --validate-split and fail when the "
+        "engine's ADD-S AUC is more than --max-auc-drop below PyTorch's (needs --weights)",
+    )
+    parser.add_argument("--validate-split", default="test", help="split of --validate (default: test)")
+    parser.add_argument("--max-auc-drop", type=float, default=0.5, help="allowed AUC drop in points")
     parser.set_defaults(run=run_export)
 
 
@@ -101,6 +115,8 @@ def _input_hw(args: argparse.Namespace, config) -> tuple[int, int]:
 def run_export(args: argparse.Namespace) -> int:
     from model.export import export_onnx, unsupported_ops
 
+    if args.validate is not None and args.weights is None:
+        raise ConfigError("--validate compares the engine with its checkpoint: give --weights")
     model, checkpoint = _model_from_args(args)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
@@ -115,6 +131,7 @@ def run_export(args: argparse.Namespace) -> int:
         model_version=version,
         native_layer_norm=args.native_layernorm,
         objects=checkpoint.metadata if checkpoint else None,
+        fp16_weights=args.fp16_weights,
     )
     missing = unsupported_ops(path)
     print(
@@ -123,6 +140,18 @@ def run_export(args: argparse.Namespace) -> int:
     )
     if missing and not args.native_layernorm:
         print(f"warning: ops TensorRT 8.5 lacks: {', '.join(sorted(missing))}")
+    if args.validate is not None:
+        # The one place where the model room's CLI reaches into training: evaluation lives there, and this
+        # import happens only when --validate is asked for (the model library itself never imports training).
+        from training.evaluation.command import validate_onnx_against_torch
+
+        scores = validate_onnx_against_torch(
+            path, args.weights, args.validate, args.validate_split, args.max_auc_drop
+        )
+        print(
+            f"validated on {args.validate}/{args.validate_split}: ADD-S AUC torch {scores['torch']:.2f}, "
+            f"onnx {scores['onnx']:.2f} (drop {scores['drop']:.2f} <= {args.max_auc_drop})"
+        )
     return 0
 
 

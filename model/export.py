@@ -233,6 +233,7 @@ def export_onnx(
     native_layer_norm: bool = False,
     opset: int = OPSET,
     objects: dict | None = None,
+    fp16_weights: bool = False,
 ) -> Path:
     """Export `model` (a TinyDETRPose) with decoding to one ONNX file and write the metadata.
 
@@ -270,10 +271,39 @@ def export_onnx(
     for key, value in export_metadata(config, model_version, objects).items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
+    if fp16_weights:
+        store_weights_as_float16(proto)
     proto.producer_name = "tinydetr-pose"
     onnx.save(proto, str(tmp))
     os.replace(tmp, output)
     return output
+
+
+def store_weights_as_float16(proto: Any, min_elements: int = 1024) -> int:
+    """Store large float32 initializers as float16, each followed by a Cast back to float32.
+
+    Computation stays float32 (onnxruntime and TensorRT fold the casts at load time), only the file halves.
+    Returns the number of converted tensors.
+    """
+    import numpy as np
+    from onnx import TensorProto, helper, numpy_helper
+
+    graph = proto.graph
+    casts, kept, converted = [], [], 0
+    for init in graph.initializer:
+        if init.data_type != TensorProto.FLOAT or int(np.prod(init.dims)) < min_elements:
+            kept.append(init)
+            continue
+        half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16), f"{init.name}__fp16")
+        kept.append(half)
+        casts.append(helper.make_node("Cast", [half.name], [init.name], to=TensorProto.FLOAT))
+        converted += 1
+    del graph.initializer[:]
+    graph.initializer.extend(kept)
+    nodes = casts + list(graph.node)
+    del graph.node[:]
+    graph.node.extend(nodes)
+    return converted
 
 
 def default_intrinsics(height: int, width: int, focal: float | None = None) -> torch.Tensor:

@@ -111,3 +111,36 @@ def test_info_command(capsys):
     assert "11,999,831" in out  # 21 classes, 13 groups, with pose heads
     assert "9,236,075" in out
     assert "GFLOPs (= 2 x MAC)" in out and "GMACs" in out
+
+
+def test_float16_weight_storage_halves_the_file_and_keeps_the_outputs(exported, tmp_path):
+    model, full_path = exported
+    onnx_model = onnx.load(str(full_path))
+    from model.export import store_weights_as_float16
+
+    converted = store_weights_as_float16(onnx_model)
+    half_path = tmp_path / "half.onnx"
+    onnx.save(onnx_model, str(half_path))
+    assert converted > 50
+    assert half_path.stat().st_size < 0.55 * full_path.stat().st_size
+    images, intrinsics = inputs(1)
+    feeds = {"images": images.numpy(), "intrinsics": intrinsics.numpy()}
+    full = ort.InferenceSession(str(full_path), providers=["CPUExecutionProvider"]).run(None, feeds)
+    half = ort.InferenceSession(str(half_path), providers=["CPUExecutionProvider"]).run(None, feeds)
+    names = [o.name for o in onnx_model.graph.output]
+    full, half = dict(zip(names, full, strict=True)), dict(zip(names, half, strict=True))
+    assert half["scores"].dtype == np.float32 and half["translations"].dtype == np.float32
+    # Only the rounding of the weights differs: the best detection stays and its pose barely moves.
+    assert half["labels"][0, 0] == full["labels"][0, 0]
+    np.testing.assert_allclose(half["scores"][0, :5], full["scores"][0, :5], atol=2e-2)
+    np.testing.assert_allclose(half["translations"][0, 0], full["translations"][0, 0], rtol=2e-2)
+
+
+def test_validate_needs_the_checkpoint(tmp_path, capsys):
+    import tinypose
+
+    code = tinypose.main(
+        ["export", "--random-init", "--output", str(tmp_path / "x.onnx"), "--validate", "data"]
+    )
+    assert code == 2
+    assert "--validate compares the engine with its checkpoint" in capsys.readouterr().err

@@ -377,8 +377,8 @@ class Trainer:
         models = self.bundle.models
         return {
             "obj_ids": obj_ids,
-            "object_box_min_m": [models[i].bbox_min_m().tolist() for i in obj_ids],
-            "object_box_size_m": [models[i].bbox_size_m().tolist() for i in obj_ids],
+            "object_box_min_m": [models[i].bbox_min_m.tolist() for i in obj_ids],
+            "object_box_size_m": [models[i].bbox_size_m.tolist() for i in obj_ids],
             "diameters_m": [float(models[i].diameter_m) for i in obj_ids],
         }
 

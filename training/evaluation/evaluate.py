@@ -86,6 +86,17 @@ class EvaluationResult:
     auc_add_s: AucSummary
     bop: bop19.Bop19Scores | None
 
+    def detection_recall(self, score_threshold: float = 0.5) -> float:
+        """Percent of GT instances whose assigned prediction (same object) scores at least the threshold.
+
+        Every instance gets some prediction from the top-k without a threshold, so recall is only
+        meaningful at a score at which a user would accept a detection.
+        """
+        if not self.instances:
+            return 0.0
+        hits = sum(1 for r in self.instances if r.score is not None and r.score >= score_threshold)
+        return 100.0 * hits / len(self.instances)
+
     def to_json_dict(self) -> dict[str, Any]:
         """{"auc_adds": {...}, "auc_add_s": {...}, "bop": {"ar", "ar_vsd", "ar_mssd", "ar_mspd"}}."""
         bop = self.bop

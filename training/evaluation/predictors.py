@@ -76,7 +76,8 @@ class OnnxPredictor:
             self.std = json.loads(meta["tinypose.image_std"])
         except (KeyError, ValueError) as err:
             raise CheckpointError(self.path, f"missing or malformed tinypose metadata: {err}") from None
-        self.obj_ids = list(obj_ids)
+        # The engine's own class -> object id map (written by `tinypose export`) wins over the dataset's.
+        self.obj_ids = json.loads(meta["tinypose.obj_ids"]) if "tinypose.obj_ids" in meta else list(obj_ids)
         self.min_score = min_score
 
     def __call__(self, image: np.ndarray, K: np.ndarray) -> Detections:
