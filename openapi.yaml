@@ -31,6 +31,12 @@ components:
           description: Class name.
           title: Label
           type: string
+        obj_id:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: BOP object id of the class, when the engine knows it (null otherwise).
+          title: Obj Id
         quaternion_xyzw:
           description: The same rotation as a unit quaternion in (x, y, z, w) order, scalar last, w >=
             0.
@@ -143,6 +149,12 @@ components:
           description: Detections the engine returns per image before thresholding.
           title: Num Select
           type: integer
+        objects:
+          description: 'One entry per class, in class-index order: BOP object id and model box when known.'
+          items:
+            $ref: '#/components/schemas/ModelObject'
+          title: Objects
+          type: array
         onnxruntime_version:
           title: Onnxruntime Version
           type: string
@@ -163,6 +175,7 @@ components:
       - input_height
       - input_width
       - num_select
+      - objects
       - providers
       - onnxruntime_version
       - service_version
@@ -185,6 +198,11 @@ components:
             $ref: '#/components/schemas/TensorMetadata'
           title: Outputs
           type: array
+        parameters:
+          anyOf:
+          - $ref: '#/components/schemas/ModelObjectParameters'
+          - type: 'null'
+          description: Object ids and box sizes per class; omitted when the engine does not know them.
         platform:
           title: Platform
           type: string
@@ -200,6 +218,99 @@ components:
       - inputs
       - outputs
       title: ModelMetadata
+      type: object
+    ModelObject:
+      description: 'What the engine knows about one class''s object; the object fields are null when it
+        was exported
+
+        without object metadata.'
+      properties:
+        box_min_m:
+          anyOf:
+          - items:
+              type: number
+            maxItems: 3
+            minItems: 3
+            type: array
+          - type: 'null'
+          description: Min corner (x, y, z) of the object's axis-aligned box in its model frame, metres.
+          title: Box Min M
+        box_size_m:
+          anyOf:
+          - items:
+              type: number
+            maxItems: 3
+            minItems: 3
+            type: array
+          - type: 'null'
+          description: Edge lengths (x, y, z) of the object's axis-aligned box in its model frame, metres.
+          title: Box Size M
+        class_id:
+          description: Class index (0-based).
+          title: Class Id
+          type: integer
+        diameter_m:
+          anyOf:
+          - type: number
+          - type: 'null'
+          description: Object diameter (largest point distance), metres.
+          title: Diameter M
+        label:
+          description: Class name.
+          title: Label
+          type: string
+        obj_id:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          description: BOP object id of the class, when known.
+          title: Obj Id
+      required:
+      - class_id
+      - label
+      title: ModelObject
+      type: object
+    ModelObjectParameters:
+      description: A TinyDETR-Pose extension of the KServe model metadata, present when the engine knows
+        its objects.
+      properties:
+        class_names:
+          description: Class names in class-index order.
+          items:
+            type: string
+          title: Class Names
+          type: array
+        obj_ids:
+          anyOf:
+          - items:
+              type: integer
+            type: array
+          - type: 'null'
+          description: BOP object id per class index.
+          title: Obj Ids
+        object_box_min_m:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          description: 'Per class: min corner (x, y, z) of the object''s box in its model frame, metres.'
+          title: Object Box Min M
+        object_box_size_m:
+          anyOf:
+          - items:
+              items:
+                type: number
+              type: array
+            type: array
+          - type: 'null'
+          description: 'Per class: edge lengths (x, y, z) of the object''s box in its model frame, metres.'
+          title: Object Box Size M
+      required:
+      - class_names
+      title: ModelObjectParameters
       type: object
     PredictResponse:
       properties:

@@ -129,3 +129,37 @@ def _compare_keys(expected: dict, found: dict) -> tuple[list[str], list[str]]:
 
 def _looks_like_lwdetr(data: Any) -> bool:
     return isinstance(data, dict) and "model" in data and "args" in data
+
+
+def inference_checkpoint(checkpoint: Checkpoint, half: bool = True) -> dict:
+    """The checkpoint a deployment needs: group 0 only (the training-only query groups dropped) and,
+    with `half`, float16 storage (weights are cast back to float32 when loaded into the network).
+
+    The result loads with `load_model` like any other checkpoint; LW-DETR's key names are kept.
+    """
+    from model.tinydetr_pose import build_model
+
+    config = checkpoint.config.replace(group_detr=1)
+    expected = build_model(config).state_dict()
+    state = {}
+    for key, reference in expected.items():
+        if key not in checkpoint.state_dict:
+            raise CheckpointError("<checkpoint>", f"cannot make an inference checkpoint: {key} is missing")
+        value = (
+            checkpoint.state_dict[key][: reference.shape[0]]
+            if reference.dim()
+            else checkpoint.state_dict[key]
+        )
+        if value.shape != reference.shape:
+            raise CheckpointError(
+                "<checkpoint>", f"{key} has shape {tuple(value.shape)}, not {tuple(reference.shape)}"
+            )
+        state[key] = value.half() if half and value.is_floating_point() else value.clone()
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "model": state,
+        "config": config.to_dict(),
+        "class_names": list(config.class_names),
+        "metadata": {**checkpoint.metadata, "storage": "float16" if half else "float32"},
+    }

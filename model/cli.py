@@ -49,6 +49,12 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         help="store the weights as float16 (half the file; computation stays float32)",
     )
     parser.add_argument(
+        "--save-inference-checkpoint",
+        type=Path,
+        metavar="PT",
+        help="also write the deployable checkpoint of --weights: query group 0 only, float16 storage",
+    )
+    parser.add_argument(
         "--validate",
         type=Path,
         metavar="DATA",
@@ -117,6 +123,8 @@ def run_export(args: argparse.Namespace) -> int:
 
     if args.validate is not None and args.weights is None:
         raise ConfigError("--validate compares the engine with its checkpoint: give --weights")
+    if args.save_inference_checkpoint is not None and args.weights is None:
+        raise ConfigError("--save-inference-checkpoint needs --weights")
     model, checkpoint = _model_from_args(args)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
@@ -133,6 +141,8 @@ def run_export(args: argparse.Namespace) -> int:
         objects=checkpoint.metadata if checkpoint else None,
         fp16_weights=args.fp16_weights,
     )
+    if args.save_inference_checkpoint is not None:
+        _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
     missing = unsupported_ops(path)
     print(
         f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB,"
@@ -153,6 +163,21 @@ def run_export(args: argparse.Namespace) -> int:
             f"onnx {scores['onnx']:.2f} (drop {scores['drop']:.2f} <= {args.max_auc_drop})"
         )
     return 0
+
+
+def _save_inference_checkpoint(checkpoint, output: Path) -> None:
+    import os
+
+    import torch
+
+    from model.checkpoint import inference_checkpoint, load_model
+
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tmp = output.with_name(output.name + ".tmp")
+    torch.save(inference_checkpoint(checkpoint, half=True), tmp)
+    os.replace(tmp, output)
+    load_model(output)  # proves it loads strictly into the network its config describes
+    print(f"wrote {output} ({output.stat().st_size / 1e6:.1f} MB, group 0, float16 storage)")
 
 
 def run_info(args: argparse.Namespace) -> int:

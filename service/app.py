@@ -32,7 +32,7 @@ from starlette.formparsers import MultiPartException
 from model.errors import ConfigError
 from service import schemas
 from service.batching import InferenceScheduler
-from service.engine import Engine, load_engine
+from service.engine import Engine, EngineMetadata, load_engine
 from service.errors import OverloadedError, RequestError
 from service.metrics import ServiceMetrics
 from service.pipeline import PredictOptions, build_detections, parse_options
@@ -242,7 +242,7 @@ async def run_predict(request: Request, state: AppState) -> PredictOutcome:
         t3 = time.perf_counter()
         meta = state.engine.metadata
         detections = build_detections(
-            result.outputs, frame, parsed.K, image.shape[:2], parsed.options, meta.class_names
+            result.outputs, frame, parsed.K, image.shape[:2], parsed.options, meta.class_names, meta.obj_ids
         )
         finished = time.perf_counter()
     timings = schemas.Timings(
@@ -399,8 +399,9 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
         from service.visualize import render_detections
 
         outcome = await run_predict(request, state)
+        boxes = state.engine.metadata.object_boxes if state.engine else None
         jpeg = await run_in_threadpool(
-            render_detections, outcome.image_rgb, outcome.response.detections, outcome.K
+            render_detections, outcome.image_rgb, outcome.response.detections, outcome.K, boxes
         )
         return Response(jpeg, media_type="image/jpeg")
 
@@ -433,6 +434,7 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
             input_height=meta.input_hw[0],
             input_width=meta.input_hw[1],
             num_select=meta.num_select,
+            objects=_model_objects(meta),
             providers=engine.providers,
             onnxruntime_version=engine.onnxruntime_version,
             service_version=SERVICE_VERSION,
@@ -451,6 +453,36 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
 
     _add_kserve_routes(app, state, protected)
     return app
+
+
+def _model_objects(meta: EngineMetadata) -> list[schemas.ModelObject]:
+    objects = []
+    for class_id, label in enumerate(meta.class_names):
+        box = meta.object_box(class_id)
+        objects.append(
+            schemas.ModelObject(
+                class_id=class_id,
+                label=label,
+                obj_id=meta.obj_id(class_id),
+                box_min_m=None if box is None else list(box.min_m),
+                box_size_m=None if box is None else list(box.size_m),
+                diameter_m=None if meta.diameters_m is None else meta.diameters_m[class_id],
+            )
+        )
+    return objects
+
+
+def _kserve_parameters(meta: EngineMetadata) -> schemas.ModelObjectParameters | None:
+    """The object ids and box sizes for the KServe metadata, or None when the engine knows neither."""
+    if meta.obj_ids is None and meta.object_boxes is None:
+        return None
+    boxes = meta.object_boxes
+    return schemas.ModelObjectParameters(
+        class_names=list(meta.class_names),
+        obj_ids=None if meta.obj_ids is None else list(meta.obj_ids),
+        object_box_size_m=None if boxes is None else [list(box.size_m) for box in boxes],
+        object_box_min_m=None if boxes is None else [list(box.min_m) for box in boxes],
+    )
 
 
 def _engine(state: AppState) -> Engine:
@@ -502,17 +534,19 @@ def _add_kserve_routes(app: FastAPI, state: AppState, protected: list) -> None:
             platform="onnxruntime_onnx",
             inputs=tensors(engine.session.get_inputs()),
             outputs=tensors(engine.session.get_outputs()),
+            parameters=_kserve_parameters(engine.metadata),
         )
 
     model_errors = _errors(401, 404, 422, 503)
 
     @app.get("/v2/models/{model_name}", response_model=schemas.ModelMetadata, responses=model_errors,
-             dependencies=protected, tags=["kserve-v2"])  # fmt: skip
+             dependencies=protected, response_model_exclude_none=True, tags=["kserve-v2"])  # fmt: skip
     async def v2_model(model_name: str) -> schemas.ModelMetadata:
         return metadata(known_model(model_name, None))
 
     @app.get("/v2/models/{model_name}/versions/{model_version}", response_model=schemas.ModelMetadata,
-             responses=model_errors, dependencies=protected, tags=["kserve-v2"])  # fmt: skip
+             responses=model_errors, dependencies=protected, response_model_exclude_none=True,
+             tags=["kserve-v2"])  # fmt: skip
     async def v2_model_version(model_name: str, model_version: str) -> schemas.ModelMetadata:
         return metadata(known_model(model_name, model_version))
 

@@ -127,7 +127,9 @@ def run_predict(args: argparse.Namespace) -> int:
         options = parse_options(args.score_threshold, args.max_detections, None, engine.metadata.class_names)
         result = LocalPredictor(engine).predict(image_bytes, K, options)
         jpeg = (
-            render_detections(decode_image(image_bytes, 10**9), result.detections, K)
+            render_detections(
+                decode_image(image_bytes, 10**9), result.detections, K, engine.metadata.object_boxes
+            )
             if args.annotate
             else None
         )

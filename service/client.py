@@ -2,7 +2,7 @@
 
     with TinyPoseClient("http://127.0.0.1:8000") as client:
         result = client.predict("frame.jpg", intrinsics=(fx, fy, cx, cy))
-        for det in result.detections: print(det.label, det.translation_m)
+        for det in result.detections: print(det.label, det.obj_id, det.translation_m)
 
 A non-2xx answer raises `ServiceError` (a TinyPoseError) with the status, message and field.
 """

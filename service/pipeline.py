@@ -112,8 +112,10 @@ def build_detections(
     image_hw: tuple[int, int],
     options: PredictOptions,
     class_names: tuple[str, ...],
+    obj_ids: tuple[int, ...] | None = None,
 ) -> list[Detection]:
-    """Threshold, filter and map one image's engine outputs back to original pixels."""
+    """Threshold, filter and map one image's engine outputs back to original pixels; `obj_ids` (per class
+    index, from the engine metadata) names each detection's BOP object when known."""
     scores, labels = outputs.scores[0], outputs.labels[0]
     keep = scores >= options.score_threshold
     if options.classes is not None:
@@ -138,6 +140,7 @@ def build_detections(
             Detection(
                 class_id=int(labels[i]),
                 label=class_names[int(labels[i])],
+                obj_id=None if obj_ids is None else int(obj_ids[int(labels[i])]),
                 score=float(scores[i]),
                 box_xyxy=[float(v) for v in boxes[row]],
                 rotation=[[float(v) for v in r] for r in R],
@@ -170,7 +173,9 @@ class LocalPredictor:
         t2 = time.perf_counter()
         outputs = self.engine.run(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
-        detections = build_detections(outputs, frame, K, image.shape[:2], options, meta.class_names)
+        detections = build_detections(
+            outputs, frame, K, image.shape[:2], options, meta.class_names, meta.obj_ids
+        )
         t4 = time.perf_counter()
         return PredictResponse(
             request_id=uuid.uuid4().hex,

@@ -15,6 +15,9 @@ CAMERA_FRAME = "opencv_camera"
 class Detection(BaseModel):
     class_id: int = Field(description="Class index into the model's class list (0-based).")
     label: str = Field(description="Class name.")
+    obj_id: int | None = Field(
+        None, description="BOP object id of the class, when the engine knows it (null otherwise)."
+    )
     score: float = Field(description="Detection confidence in [0, 1] (sigmoid of the class logit).")
     box_xyxy: list[float] = Field(
         min_length=4,
@@ -96,6 +99,28 @@ class ProbeResponse(BaseModel):
     status: str = Field(description="'ok' when alive/ready, else the reason.")
 
 
+class ModelObject(BaseModel):
+    """What the engine knows about one class's object; the object fields are null when it was exported
+    without object metadata."""
+
+    class_id: int = Field(description="Class index (0-based).")
+    label: str = Field(description="Class name.")
+    obj_id: int | None = Field(None, description="BOP object id of the class, when known.")
+    box_min_m: list[float] | None = Field(
+        None,
+        min_length=3,
+        max_length=3,
+        description="Min corner (x, y, z) of the object's axis-aligned box in its model frame, metres.",
+    )
+    box_size_m: list[float] | None = Field(
+        None,
+        min_length=3,
+        max_length=3,
+        description="Edge lengths (x, y, z) of the object's axis-aligned box in its model frame, metres.",
+    )
+    diameter_m: float | None = Field(None, description="Object diameter (largest point distance), metres.")
+
+
 class ModelInfo(BaseModel):
     model_name: str
     model_version: str
@@ -104,6 +129,9 @@ class ModelInfo(BaseModel):
     input_height: int = Field(description="Network input height in pixels.")
     input_width: int = Field(description="Network input width in pixels.")
     num_select: int = Field(description="Detections the engine returns per image before thresholding.")
+    objects: list[ModelObject] = Field(
+        description="One entry per class, in class-index order: BOP object id and model box when known."
+    )
     providers: list[str] = Field(description="onnxruntime execution providers in use, in priority order.")
     onnxruntime_version: str
     service_version: str
@@ -126,9 +154,25 @@ class ServerMetadata(BaseModel):
     extensions: list[str]
 
 
+class ModelObjectParameters(BaseModel):
+    """A TinyDETR-Pose extension of the KServe model metadata, present when the engine knows its objects."""
+
+    class_names: list[str] = Field(description="Class names in class-index order.")
+    obj_ids: list[int] | None = Field(None, description="BOP object id per class index.")
+    object_box_size_m: list[list[float]] | None = Field(
+        None, description="Per class: edge lengths (x, y, z) of the object's box in its model frame, metres."
+    )
+    object_box_min_m: list[list[float]] | None = Field(
+        None, description="Per class: min corner (x, y, z) of the object's box in its model frame, metres."
+    )
+
+
 class ModelMetadata(BaseModel):
     name: str
     versions: list[str]
     platform: str
     inputs: list[TensorMetadata]
     outputs: list[TensorMetadata]
+    parameters: ModelObjectParameters | None = Field(
+        None, description="Object ids and box sizes per class; omitted when the engine does not know them."
+    )

@@ -19,6 +19,13 @@ from onnx import TensorProto, helper, numpy_helper
 CLASS_NAMES = ("cracker_box", "sugar_box", "mug")
 IMAGE_MEAN = (0.485, 0.456, 0.406)
 IMAGE_STD = (0.229, 0.224, 0.225)
+# What `tinypose export` writes for a checkpoint that knows its objects (one entry per class of CLASS_NAMES).
+OBJECT_METADATA = {
+    "obj_ids": [2, 3, 14],
+    "object_box_min_m": [[-0.08, -0.11, -0.03], [-0.05, -0.09, -0.02], [-0.06, -0.05, -0.04]],
+    "object_box_size_m": [[0.16, 0.22, 0.06], [0.1, 0.18, 0.04], [0.12, 0.1, 0.08]],
+    "diameters_m": [0.28, 0.21, 0.17],
+}
 
 
 def build_contract_graph(
@@ -27,8 +34,10 @@ def build_contract_graph(
     width: int = 256,
     class_names: tuple[str, ...] = CLASS_NAMES,
     metadata_overrides: dict[str, str | None] | None = None,
+    with_objects: bool = False,
 ) -> Path:
-    """Write the graph to `path`; `metadata_overrides` edits or (value None) deletes metadata keys."""
+    """Write the graph to `path`; `with_objects` adds OBJECT_METADATA's optional `tinypose.*` keys, then
+    `metadata_overrides` edits or (value None) deletes metadata keys."""
     k = 4
     logits = np.array([[2.0, 1.0, -0.5, -3.0]], dtype=np.float32)  # (1, k)
     labels = np.array([[0, 1, 2, 0]], dtype=np.int64) % len(class_names)
@@ -120,6 +129,8 @@ def build_contract_graph(
         "tinypose.pad_rgb": json.dumps([124, 116, 104]),
         "tinypose.config": json.dumps({"name": "contract-test"}),
     }
+    if with_objects:
+        metadata |= {f"tinypose.{key}": json.dumps(value) for key, value in OBJECT_METADATA.items()}
     for key, value in (metadata_overrides or {}).items():
         if value is None:
             metadata.pop(key, None)

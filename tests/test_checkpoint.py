@@ -165,3 +165,35 @@ def test_import_lwdetr_command(tmp_path, lwdetr_file, capsys):
     assert checkpoint.class_names == ("mug", "bowl", "drill")
     source = fabricated_lwdetr_state()
     assert torch.equal(model.class_embed.weight[1], source["class_embed.weight"][51])
+
+
+def test_inference_checkpoint_keeps_group_zero_in_float16_and_predicts_the_same(tmp_path):
+    import torch
+
+    from model.checkpoint import inference_checkpoint, load_model, read_checkpoint, save_checkpoint
+    from model.config import tiny
+    from model.tinydetr_pose import build_model
+
+    torch.manual_seed(0)
+    config = tiny(group_detr=3)
+    model = build_model(config).eval()
+    save_checkpoint(tmp_path / "train.pt", model, config, {"obj_ids": list(range(1, 22))})
+    trained = read_checkpoint(tmp_path / "train.pt")
+    for half in (False, True):
+        torch.save(inference_checkpoint(trained, half=half), tmp_path / f"slim{half}.pt")
+    exact, checkpoint = load_model(tmp_path / "slimFalse.pt")
+    rounded, _ = load_model(tmp_path / "slimTrue.pt")
+    slim = torch.load(tmp_path / "slimTrue.pt", weights_only=True)
+    assert checkpoint.config.group_detr == 1 and checkpoint.metadata["obj_ids"][0] == 1
+    assert slim["model"]["query_feat.weight"].shape == (100, 256)
+    assert slim["model"]["query_feat.weight"].dtype == torch.float16
+    assert not any(k.startswith("transformer.enc_output.1.") for k in slim["model"])
+    # Group 0 alone is what eval mode runs anyway: the slim float32 checkpoint predicts exactly the same.
+    images = torch.randn(1, 3, 192, 256)
+    K = torch.tensor([[[300.0, 0, 128], [0, 300.0, 96], [0, 0, 1]]])
+    with torch.no_grad():
+        torch.testing.assert_close(exact(images, K)["pred_boxes"], model(images, K)["pred_boxes"])
+    # float16 storage only rounds the weights.
+    for name, value in rounded.state_dict().items():
+        if value.is_floating_point():
+            torch.testing.assert_close(value, exact.state_dict()[name], rtol=1e-3, atol=1e-4)

@@ -284,3 +284,138 @@ def test_micro_batching_gives_the_same_answers(graph_path: Path) -> None:
     }
     assert values["tinypose_engine_inferences_total"] == 4
     assert 1 <= values["tinypose_engine_executions_total"] <= 4
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Optional object metadata: BOP ids and model boxes
+
+
+@pytest.fixture(scope="module")
+def objects_client(tmp_path_factory: pytest.TempPathFactory):
+    path = build_contract_graph(tmp_path_factory.mktemp("objects") / "objects.onnx", with_objects=True)
+    with _client(path) as client:
+        yield client
+
+
+def test_object_metadata_is_parsed(tmp_path: Path) -> None:
+    meta = load_engine(
+        build_contract_graph(tmp_path / "m.onnx", with_objects=True), ["CPUExecutionProvider"]
+    ).metadata
+    assert meta.obj_ids == (2, 3, 14)
+    assert meta.object_boxes is not None and len(meta.object_boxes) == 3
+    assert meta.object_boxes[1].min_m == (-0.05, -0.09, -0.02)
+    assert meta.object_boxes[1].size_m == (0.1, 0.18, 0.04)
+    assert meta.diameters_m == (0.28, 0.21, 0.17)
+    assert meta.obj_id(2) == 14
+    corners = meta.object_boxes[0].corners_m()
+    np.testing.assert_allclose(corners.min(axis=0), [-0.08, -0.11, -0.03])
+    np.testing.assert_allclose(corners.max(axis=0), [0.08, 0.11, 0.03])
+    assert len({tuple(c) for c in corners.round(6)}) == 8
+
+
+def test_engines_without_object_metadata_still_work(client: TestClient, graph_path: Path) -> None:
+    meta = load_engine(graph_path, ["CPUExecutionProvider"]).metadata
+    assert meta.obj_ids is None and meta.object_boxes is None and meta.diameters_m is None
+    detections = _post(client).json()["detections"]
+    assert detections and all(d["obj_id"] is None for d in detections)
+    objects = client.get("/v1/model").json()["objects"]
+    assert [o["label"] for o in objects] == ["cracker_box", "sugar_box", "mug"]
+    assert all(o["obj_id"] is None and o["box_size_m"] is None for o in objects)
+    assert "parameters" not in client.get("/v2/models/contract-test").json()
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"tinypose.obj_ids": "[2, 3]"}, "tinypose.obj_ids must list 3 entries"),
+        ({"tinypose.obj_ids": "[2, 3, "}, "tinypose.obj_ids is not JSON"),
+        ({"tinypose.obj_ids": '["a", "b", "c"]'}, "tinypose.obj_ids must hold one integer"),
+        ({"tinypose.obj_ids": "[2, 2, 14]"}, "tinypose.obj_ids repeats"),
+        (
+            {"tinypose.object_box_size_m": "[[0.1, 0.1, 0.1], [0.1, 0.1], [0.1, 0.1, 0.1]]"},
+            "tinypose.object_box_size_m must hold 3",
+        ),  # fmt: skip
+        (
+            {"tinypose.object_box_size_m": "[[0.1, 0.1, 0.1], [0.1, -0.1, 0.1], [0.1, 0.1, 0.1]]"},
+            "tinypose.object_box_size_m must hold 3 positive",
+        ),  # fmt: skip
+        ({"tinypose.object_box_min_m": '{"a": 1}'}, "tinypose.object_box_min_m must list 3 entries"),
+        ({"tinypose.object_box_size_m": None}, "tinypose.object_box_size_m is missing"),
+        ({"tinypose.diameters_m": "[0.1, 0.2, 0.3, 0.4]"}, "tinypose.diameters_m must list 3 entries"),
+        ({"tinypose.diameters_m": "[0.1, null, 0.3]"}, "tinypose.diameters_m must hold one positive"),
+    ],
+)
+def test_malformed_object_metadata_is_one_clear_error(tmp_path: Path, overrides: dict, message: str) -> None:
+    from model.errors import CheckpointError
+
+    path = build_contract_graph(tmp_path / "m.onnx", metadata_overrides=overrides, with_objects=True)
+    with pytest.raises(CheckpointError, match=message) as err:
+        load_engine(path, ["CPUExecutionProvider"])
+    assert str(path) in str(err.value)
+
+
+def test_detections_model_info_and_kserve_name_the_objects(objects_client: TestClient) -> None:
+    detections = _post(objects_client, data={**INTRINSICS, "score_threshold": "0"}).json()["detections"]
+    by_label = {"cracker_box": 2, "sugar_box": 3, "mug": 14}
+    assert len(detections) == 4
+    assert all(d["obj_id"] == by_label[d["label"]] for d in detections)
+    objects = objects_client.get("/v1/model").json()["objects"]
+    assert [o["obj_id"] for o in objects] == [2, 3, 14]
+    assert objects[2]["box_size_m"] == [0.12, 0.1, 0.08] and objects[2]["box_min_m"] == [-0.06, -0.05, -0.04]
+    assert objects[0]["diameter_m"] == 0.28
+    parameters = objects_client.get("/v2/models/contract-test").json()["parameters"]
+    assert parameters["obj_ids"] == [2, 3, 14]
+    assert parameters["object_box_size_m"][1] == [0.1, 0.18, 0.04]
+
+
+def _project_corners(det: dict, box_min: list[float], box_size: list[float], K: np.ndarray) -> np.ndarray:
+    """Independent of service.visualize: the 8 model-frame corners, posed and projected with K."""
+    lo, hi = np.array(box_min), np.array(box_min) + np.array(box_size)
+    corners = np.array([[(lo, hi)[sx][0], (lo, hi)[sy][1], (lo, hi)[sz][2]]
+                        for sx in (0, 1) for sy in (0, 1) for sz in (0, 1)])  # fmt: skip
+    cam = corners @ np.array(det["rotation"]).T + np.array(det["translation_m"])
+    pixels = cam @ K.T
+    return pixels[:, :2] / pixels[:, 2:]
+
+
+def _patch_change(drawn: np.ndarray, plain: np.ndarray, uv: np.ndarray, radius: int = 3) -> int:
+    col, row = int(np.floor(uv[0])), int(np.floor(uv[1]))
+    a = drawn[row - radius : row + radius + 1, col - radius : col + radius + 1].astype(int)
+    b = plain[row - radius : row + radius + 1, col - radius : col + radius + 1].astype(int)
+    return int(np.abs(a - b).max())
+
+
+def test_visualize_draws_the_true_projected_box_corners(objects_client: TestClient) -> None:
+    from service.schemas import Detection
+    from service.visualize import render_detections
+
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    # The first contract detection (cracker_box, obj 2): the true box is much larger than the estimate.
+    det = _post(objects_client, data={**INTRINSICS, "max_detections": "1"}).json()["detections"][0]
+    box_min, box_size = [[-0.2, -0.15, -0.1]], [[0.4, 0.3, 0.2]]
+    corners = _project_corners(det, box_min[0], box_size[0], K)
+    assert ((corners > 8) & (corners < [632, 472])).all()
+    image = np.full((480, 640, 3), 128, dtype=np.uint8)
+    plain = cv2.imdecode(cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])[1], 1)
+    from service.engine import ObjectBox
+
+    boxes = [ObjectBox(tuple(box_min[0]), tuple(box_size[0]))]  # type: ignore[arg-type]
+    decode = lambda jpeg: cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)  # noqa: E731
+    true_box = decode(render_detections(image, [Detection(**det)], K, boxes))
+    estimated = decode(render_detections(image, [Detection(**det)], K, None))
+    for uv in corners:
+        assert _patch_change(true_box, plain, uv) > 60, uv
+        assert _patch_change(estimated, plain, uv) < 30, uv  # the fallback cube does not reach there
+
+    # Through the app, with the engine's own boxes and the request's original K.
+    response = _post(objects_client, route="/predict/visualize", data={**INTRINSICS, "max_detections": "1"})
+    assert response.status_code == 200
+    drawn = decode(response.content)
+    plain_frame = decode(_jpeg())
+    from service_onnx_graph import OBJECT_METADATA
+
+    app_corners = _project_corners(
+        det, OBJECT_METADATA["object_box_min_m"][0], OBJECT_METADATA["object_box_size_m"][0], K
+    )
+    for uv in app_corners:
+        assert _patch_change(drawn, plain_frame, uv) > 60, uv
