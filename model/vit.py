@@ -68,17 +68,10 @@ class CAEAttention(nn.Module):
         return self.proj(out.transpose(1, 2).reshape(batch, tokens, dim))
 
 
-# oneDNN applies the bias and the exact (erf) GELU as post-ops of the fc1 GEMM, on the output while it is in
-# cache: the separate bias copy and GELU pass over the (tokens, 768) activation cost a memory round trip
-# each on a 2-core VM (~2 ms per block at 640x640). The result is bit-identical to F.gelu(F.linear(...)).
-FUSED_LINEAR_GELU = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
-
-
 def eager_cpu_inference(x: torch.Tensor) -> bool:
-    """Float32 CPU inference outside tracing: where fused kernels and caches may replace eager op chains.
+    """Float32 CPU inference outside tracing: where a cache may replace recomputation.
 
-    oneDNN's fused ops have no autograd formula and no ONNX symbolic, and a cache would be baked into a
-    trace, so training, tracing and export keep the plain ops.
+    A cache would be baked into a trace, so training, tracing and export keep recomputing.
     """
     return (
         x.device.type == "cpu"
@@ -100,9 +93,6 @@ class Mlp(nn.Module):
         self.fc2 = nn.Linear(hidden, dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if FUSED_LINEAR_GELU and eager_cpu_inference(x):
-            hidden = torch.ops.mkldnn._linear_pointwise(x, self.fc1.weight, self.fc1.bias, "gelu", [], "none")
-            return self.fc2(hidden)
         return self.fc2(self.act(self.fc1(x)))
 
 

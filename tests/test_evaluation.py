@@ -326,17 +326,18 @@ def test_torch_and_onnx_predictors_agree_and_validate(tmp_path: Path) -> None:
         command.validate_onnx_against_torch(engine, weights, tmp_path / "toy", "test", max_drop=-1.0)
 
 
-REFERENCE_CSV = (
-    Path(__file__).resolve().parents[2]
-    / "shared/reference/ycbv/cnos-fastsammegapose_ycbv-test_8fe0af14-16e3-431a-83e7-df00e93828a6.csv"
-)
+# A real BOP19 result file (CNOS + FastSAM + MegaPose on YCB-V), vendored gzipped.
+REFERENCE_CSV_GZ = Path(__file__).resolve().parent / "data" / "cnos-fastsammegapose_ycbv-test.csv.gz"
 
 
-@pytest.mark.skipif(not REFERENCE_CSV.exists(), reason="bop_toolkit's sample result file is not available")
-def test_reads_bop_toolkits_sample_result_file() -> None:
-    predictions = read_results(REFERENCE_CSV)
+def test_reads_bop_toolkits_sample_result_file(tmp_path) -> None:
+    import gzip
+
+    csv_path = tmp_path / "cnos-fastsammegapose_ycbv-test.csv"
+    csv_path.write_bytes(gzip.decompress(REFERENCE_CSV_GZ.read_bytes()))
+    predictions = read_results(csv_path)
     assert len(predictions) == 4914
     first = predictions[0]
     assert (first.scene_id, first.im_id, first.obj_id, first.score) == (59, 1034, 18, 1.0)
     np.testing.assert_allclose(first.t_m, [-0.13480609130859375, 0.10062644958496094, 0.7923268432617188])
-    assert parse_result_filename(REFERENCE_CSV).dataset == "ycbv"
+    assert parse_result_filename(csv_path).dataset == "ycbv"

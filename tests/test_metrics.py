@@ -13,12 +13,9 @@ from training.metrics import bop19, pose_errors
 from training.metrics.auc import vocap_auc
 from training.metrics.symmetry import symmetry_transformations
 
-VECTORS_PATH = Path(__file__).resolve().parents[2] / "shared" / "reference" / "metric_vectors.json"
+# Official bop_toolkit outputs (commit in the file's "meta"), vendored so the test can never skip.
+VECTORS_PATH = Path(__file__).resolve().parent / "data" / "metric_vectors.json"
 TOLERANCE = 1e-6
-
-pytestmark = pytest.mark.skipif(
-    not VECTORS_PATH.exists(), reason=f"reference vectors missing: {VECTORS_PATH}"
-)
 
 
 def _decode(value):
