@@ -1,6 +1,7 @@
 # CPU image of the TinyDETR-Pose service: onnxruntime + FastAPI, no torch.
 #   docker build -f docker/Dockerfile -t tinypose:cpu .
-#   docker run -p 8000:8000 -v $PWD/models:/models:ro -e TINYPOSE_MODEL_PATH=/models/model.onnx tinypose:cpu
+#   docker run -p 127.0.0.1:8000:8000 tinypose:cpu                     (the bundled synthetic-YCB-V model)
+#   docker run -p 127.0.0.1:8000:8000 -v $PWD/models:/models:ro -e TINYPOSE_MODEL_PATH=/models/model.onnx tinypose:cpu
 
 FROM python:3.11-slim-bookworm AS build
 WORKDIR /src
@@ -16,13 +17,14 @@ FROM python:3.11-slim-bookworm
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
-    TINYPOSE_MODEL_PATH=/models/model.onnx \
+    TINYPOSE_MODEL_PATH=/opt/tinypose/tinydetr_pose_synth_ycbv.onnx \
     TINYPOSE_HOST=0.0.0.0 \
     TINYPOSE_PORT=8000 \
     TINYPOSE_PROVIDERS=CPUExecutionProvider
 RUN groupadd --system --gid 10001 tinypose \
     && useradd --system --uid 10001 --gid tinypose --no-create-home --shell /usr/sbin/nologin tinypose
 COPY --from=build /opt/venv /opt/venv
+COPY model/weights/tinydetr_pose_synth_ycbv.onnx /opt/tinypose/
 COPY docker/entrypoint.sh /usr/local/bin/tinypose-entrypoint
 USER 10001:10001
 EXPOSE 8000

@@ -1,4 +1,4 @@
-# docker compose -f docker/compose.yaml up              the service (model from ./models/model.onnx)
+# docker compose -f docker/compose.yaml up              the service (default: the bundled model in model/weights/)
 # docker compose -f docker/compose.yaml --profile loadtest run --rm loadtest
 services:
   tinypose:
@@ -9,12 +9,12 @@ services:
     ports:
       - "127.0.0.1:8000:8000"
     environment:
-      TINYPOSE_MODEL_PATH: /models/${TINYPOSE_MODEL_FILE:-model.onnx}
+      TINYPOSE_MODEL_PATH: /models/${TINYPOSE_MODEL_FILE:-tinydetr_pose_synth_ycbv.onnx}
       TINYPOSE_API_KEY: ${TINYPOSE_API_KEY:-}
       TINYPOSE_MAX_CONCURRENCY: "1"
       TINYPOSE_QUEUE_SIZE: "16"
     volumes:
-      - ${TINYPOSE_MODEL_DIR:-../models}:/models:ro
+      - ${TINYPOSE_MODEL_DIR:-../model/weights}:/models:ro
     read_only: true
     security_opt:
       - no-new-privileges:true
@@ -36,8 +36,8 @@ services:
         condition: service_healthy
     network_mode: "service:tinypose"  # the load test talks to 127.0.0.1 only
     volumes:
-      - ${TINYPOSE_MODEL_DIR:-../models}:/models:ro
+      - ${TINYPOSE_MODEL_DIR:-../model/weights}:/models:ro
       - ../loadtest:/loadtest:ro
     entrypoint: ["python", "/loadtest/loadtest.py"]
     command: ["--url", "http://127.0.0.1:8000", "--mode", "concurrency", "--concurrency", "4",
-              "--duration", "30", "--model", "/models/${TINYPOSE_MODEL_FILE:-model.onnx}"]
+              "--duration", "30", "--model", "/models/${TINYPOSE_MODEL_FILE:-tinydetr_pose_synth_ycbv.onnx}"]

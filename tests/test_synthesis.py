@@ -52,7 +52,7 @@ def _read_ply_vertices(path: Path) -> np.ndarray:
 
 
 def _instances(root: Path):
-    scene = root / "train_synth" / "000000"
+    scene = root / "train_synt" / "000000"
     gt, cam, info = (
         _load_json(scene / f) for f in ("scene_gt.json", "scene_camera.json", "scene_gt_info.json")
     )
@@ -93,7 +93,7 @@ def test_layout_and_schemas(dataset: Path) -> None:
         assert (dataset / "models" / f"obj_{int(obj_id):06d}.ply").is_file()
     camera = _load_json(dataset / "camera.json")
     assert {"fx", "fy", "cx", "cy", "width", "height", "depth_scale"} <= set(camera)
-    scene = dataset / "train_synth" / "000000"
+    scene = dataset / "train_synt" / "000000"
     gt_schema = {
         "type": "object",
         "additionalProperties": {
@@ -215,7 +215,7 @@ def test_user_meshes_units_and_depth_on_surface(tmp_path: Path) -> None:
     assert info["1"]["size_x"] == pytest.approx(120.0, abs=1e-3)
     assert "symmetries_discrete" not in info["1"] and "symmetries_continuous" not in info["1"]
     checked = 0
-    scene = root / "train_synth" / "000000"
+    scene = root / "train_synt" / "000000"
     for im, K, entry, _, _, visib, camera in _instances(root):
         if entry["obj_id"] != 1 or not visib.any():
             continue
@@ -253,11 +253,11 @@ def test_deterministic_for_a_seed_across_workers(tmp_path: Path) -> None:
     generate(_config(objects="ycbv:2,4", images=4, workers=1), a, progress=False)
     generate(_config(objects="ycbv:2,4", images=4, workers=2), b, progress=False)
     generate(_config(objects="ycbv:2,4", images=4, seed=4), c, progress=False)
-    files = sorted(p.relative_to(a) for p in (a / "train_synth").rglob("*") if p.is_file())
+    files = sorted(p.relative_to(a) for p in (a / "train_synt").rglob("*") if p.is_file())
     assert len(files) > 10
     for rel in files:
         assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
-    gt = "train_synth/000000/scene_gt.json"
+    gt = "train_synt/000000/scene_gt.json"
     assert (a / gt).read_bytes() != (c / gt).read_bytes()
 
 

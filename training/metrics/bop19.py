@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from training.bop import Target  # one line of test_targets_bop19.json
 from training.metrics import pose_errors
 
 VSD_DELTA_MM = 15.0  # every BOP dataset except itodd (5 mm)
@@ -29,16 +30,6 @@ VSD_THRESHOLDS = tuple(float(v) for v in np.arange(0.05, 0.51, 0.05))
 MSSD_THRESHOLDS = tuple(float(v) for v in np.arange(0.05, 0.51, 0.05))  # x diameter
 MSPD_THRESHOLDS = tuple(float(v) for v in np.arange(5, 51, 5))  # px x 640 / image width
 MSPD_REFERENCE_WIDTH = 640.0
-
-
-@dataclass(frozen=True)
-class Target:
-    """One line of `test_targets_bop19.json`."""
-
-    scene_id: int
-    im_id: int
-    obj_id: int
-    inst_count: int
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--objects-per-image", default=None, help="MIN,MAX annotated objects per image")
     p.add_argument("--backgrounds", default=None, help="folder of background photos (else procedural only)")
     p.add_argument("--preset", default="default", choices=("default", "ci"))
-    p.add_argument("--split", default=None, help="split folder name (default: train_synth)")
+    p.add_argument("--split", default=None, help="split folder name (default: train_synt, as in BOP)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing split folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)

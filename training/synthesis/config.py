@@ -95,7 +95,7 @@ class SynthConfig:
     objects: str = "ycbv"  # "ycbv", "ycbv:1,5,13" or a folder of meshes
     mesh_units: str = "auto"
     symmetries_file: str | None = None  # models_info-like JSON for user meshes
-    split: str = "train_synth"
+    split: str = "train_synt"
     scenes: int = 1
     images_per_scene: int = 100
     seed: int = 0
