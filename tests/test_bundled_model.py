@@ -30,5 +30,6 @@ def test_bundled_engine_keeps_its_pinned_accuracy_on_the_heldout_split(tmp_path)
     pinned = json.loads(PINNED.read_text())
     measured = evaluate_engine(ONNX, generate_heldout(tmp_path / "heldout"))
     assert measured["instances"] == pinned["instances"]  # the same split was rendered
+    assert measured["detection_score_threshold"] == pinned["detection_score_threshold"]
     assert measured["auc_adds_mean"] >= pinned["auc_adds_mean"] - ALLOWED_DROP, measured
     assert measured["detection_recall"] >= pinned["detection_recall"] - ALLOWED_DROP, measured

@@ -20,7 +20,9 @@ HELDOUT_SYNTH_ARGS: tuple[str, ...] = (
     "--objects-per-image", "3,5", "--split", "test_synt", "--workers", "1", "--no-progress",
 )  # fmt: skip
 HELDOUT_SPLIT = "test_synt"
-DETECTION_SCORE_THRESHOLD = 0.5
+# A detection "counts" from this score on. The bundled model is young and its scores stay below 0.3 (see
+# model/weights/MODEL_CARD.md); raise this with the model, and re-pin metrics.json.
+DETECTION_SCORE_THRESHOLD = 0.2
 
 
 def generate_heldout(root: Path) -> Path:
