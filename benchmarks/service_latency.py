@@ -98,8 +98,8 @@ def main() -> int:
     for report in (raw1, http1, raw4, http4):
         print_report(report)
     best_raw = max(raw1.throughput_rps, raw4.throughput_rps)
-    source = model.name if args.model else "random-init"
-    print(f"JPEG {len(image)} bytes 640x480, engine {args.height}x{args.width} ({source})")
+    engine = f"{model.name}" if args.model else f"random-init {args.height}x{args.width}"
+    print(f"JPEG {len(image)} bytes 640x480, engine {engine}")
     print(f"c=1 p50 overhead: {http1.p50_ms - raw1.p50_ms:+.2f} ms (target <= +5 ms)")
     print(f"c=4 throughput: {http4.throughput_rps / best_raw:.1%} of the raw engine's best "
           f"({best_raw:.2f} req/s; target >= 90 %)")  # fmt: skip
