@@ -19,21 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from model.errors import CheckpointError, DatasetError
+from model.errors import CheckpointError
+from training.data import read_rgb
 from training.evaluation.results_csv import Prediction, read_results
 
 # A predictor maps (RGB uint8 (H, W, 3), K (3, 3)) to a list of (obj_id, score, R, t_m).
 Detections = list[tuple[int, float, np.ndarray, np.ndarray]]
-
-
-def read_rgb(path: Path) -> np.ndarray:
-    """An image file as RGB uint8 (gray images are repeated to 3 channels)."""
-    import cv2
-
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError(path, "cannot read image")
-    return np.ascontiguousarray(image[:, :, ::-1])
 
 
 def _normalise(image: np.ndarray, mean: Sequence[float], std: Sequence[float]) -> np.ndarray:

@@ -111,7 +111,7 @@ def draw_images(folder: Path, result: Any, data: Any, max_images: int) -> list[P
     """Up to `max_images` images with GT (green) and assigned predicted (red) boxes."""
     import cv2
 
-    from training.evaluation.predictors import read_rgb
+    from training.data import read_rgb
 
     folder.mkdir(parents=True, exist_ok=True)
     by_image: dict[tuple[int, int], list] = {}
