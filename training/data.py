@@ -18,6 +18,7 @@ import torch
 from model import camera
 from model.config import ModelConfig
 from model.errors import DatasetError
+from model.image_tensor import to_network_tensor
 from training.augment import AugmentConfig, prepare_view, warp_mask
 from training.bop import ImageRecord, Instance, ObjectModel
 
@@ -98,8 +99,8 @@ class PoseDataset(torch.utils.data.Dataset):
                 "label_map", f"class index {max(self.label_map.values())} >= num_classes {config.num_classes}"
             )
         self.input_hw = (config.input_height, config.input_width)
-        self.mean = np.asarray(config.image_mean, dtype=np.float32).reshape(3, 1, 1)
-        self.std = np.asarray(config.image_std, dtype=np.float32).reshape(3, 1, 1)
+        self.mean = tuple(config.image_mean)
+        self.std = tuple(config.image_std)
         self.seed = int(seed)
         self.epoch = 0
 
@@ -122,7 +123,7 @@ class PoseDataset(torch.utils.data.Dataset):
         view = prepare_view(image, record.K, self.input_hw, self.augment, rng)
         kept, boxes = self._visible_boxes(record, view.transform)
         target = self._targets(kept, boxes, view.K)
-        tensor = torch.from_numpy(self._normalise(view.image))
+        tensor = torch.from_numpy(to_network_tensor(view.image, self.mean, self.std))
         meta = {
             "split": record.split,
             "scene_id": record.scene_id,
@@ -134,13 +135,6 @@ class PoseDataset(torch.utils.data.Dataset):
             "gt_ids": [inst.gt_id for inst in kept],
         }
         return tensor, torch.from_numpy(view.K.astype(np.float32)), target, meta
-
-    def _normalise(self, image: np.ndarray) -> np.ndarray:
-        """(H, W, 3) uint8 -> (3, H, W) float32 (x / 255 - mean) / std, in place on one float copy."""
-        hwc = image.astype(np.float32)
-        hwc *= (1.0 / (255.0 * self.std)).reshape(1, 1, 3)
-        hwc -= (self.mean / self.std).reshape(1, 1, 3)
-        return np.ascontiguousarray(hwc.transpose(2, 0, 1))
 
     def _visible_boxes(self, record: ImageRecord, A: np.ndarray) -> tuple[list[Instance], list[np.ndarray]]:
         """Visible xyxy boxes in network-input pixels, clipped; exact even when the crop cuts the object."""

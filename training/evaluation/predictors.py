@@ -20,18 +20,12 @@ from typing import Any
 import numpy as np
 
 from model.errors import CheckpointError
+from model.image_tensor import to_network_tensor
 from training.data import read_rgb
 from training.evaluation.results_csv import Prediction, read_results
 
 # A predictor maps (RGB uint8 (H, W, 3), K (3, 3)) to a list of (obj_id, score, R, t_m).
 Detections = list[tuple[int, float, np.ndarray, np.ndarray]]
-
-
-def _normalise(image: np.ndarray, mean: Sequence[float], std: Sequence[float]) -> np.ndarray:
-    """(H, W, 3) uint8 -> (1, 3, H, W) float32 normalised as the network expects."""
-    x = image.astype(np.float32) / 255.0
-    x = (x - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
-    return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
 
 
 def _to_detections(
@@ -76,7 +70,7 @@ class OnnxPredictor:
 
         boxed = letterbox(image, K, self.input_hw)
         feeds = {
-            "images": _normalise(boxed.image, self.mean, self.std),
+            "images": to_network_tensor(boxed.image, self.mean, self.std)[None],
             "intrinsics": boxed.intrinsics.astype(np.float32)[None],
         }
         outputs = dict(
@@ -118,7 +112,8 @@ class TorchPredictor:
         torch = self.torch
         hw = (self.config.input_height, self.config.input_width)
         boxed = letterbox(image, K, hw)
-        images = torch.from_numpy(_normalise(boxed.image, self.config.image_mean, self.config.image_std))
+        tensor = to_network_tensor(boxed.image, self.config.image_mean, self.config.image_std)
+        images = torch.from_numpy(tensor[None])
         intrinsics = torch.from_numpy(boxed.intrinsics.astype(np.float32)[None])
         with torch.no_grad():
             outputs = self.model(images.to(self.device), intrinsics.to(self.device))
