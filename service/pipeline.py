@@ -16,7 +16,15 @@ import numpy as np
 from model import camera
 from service.engine import Engine, EngineOutputs
 from service.errors import RequestError
-from service.preprocessing import PreparedFrame, check_principal_point, decode_image, prepare_frame
+from service.preprocessing import (
+    PreparedFrame,
+    check_pixel_limit,
+    check_principal_point,
+    decode_image,
+    jpeg_reduction,
+    prepare_frame,
+    read_image_header,
+)
 from service.schemas import Detection, ImageSize, PredictResponse, Timings
 
 DEFAULT_SCORE_THRESHOLD = 0.5
@@ -156,9 +164,10 @@ def build_detections(
 class LocalPredictor:
     """The service pipeline in-process (no HTTP): decode, preprocess, engine, postprocess."""
 
-    def __init__(self, engine: Engine, max_pixels: int = 40_000_000) -> None:
+    def __init__(self, engine: Engine, max_pixels: int = 40_000_000, fast_jpeg_decode: bool = True) -> None:
         self.engine = engine
         self.max_pixels = max_pixels
+        self.fast_jpeg_decode = fast_jpeg_decode
 
     def predict(
         self, image_bytes: bytes, K: np.ndarray, options: PredictOptions | None = None
@@ -166,22 +175,25 @@ class LocalPredictor:
         options = options or PredictOptions()
         meta = self.engine.metadata
         t0 = time.perf_counter()
-        image = decode_image(image_bytes, self.max_pixels)
-        check_principal_point(K, image.shape[1], image.shape[0], from_matrix=False)
+        header = read_image_header(image_bytes)
+        check_pixel_limit(header, self.max_pixels)
+        check_principal_point(K, header.width, header.height, from_matrix=False)
+        reduction = jpeg_reduction(header, meta.input_hw) if self.fast_jpeg_decode else 1
+        image = decode_image(image_bytes, self.max_pixels, reduction)
         t1 = time.perf_counter()
-        frame = prepare_frame(image, K, meta.input_hw, meta.image_mean, meta.image_std)
+        frame = prepare_frame(image, K, meta.input_hw, meta.image_mean, meta.image_std, reduction)
         t2 = time.perf_counter()
         outputs = self.engine.run(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
         detections = build_detections(
-            outputs, frame, K, image.shape[:2], options, meta.class_names, meta.obj_ids
+            outputs, frame, K, (header.height, header.width), options, meta.class_names, meta.obj_ids
         )
         t4 = time.perf_counter()
         return PredictResponse(
             request_id=uuid.uuid4().hex,
             model_name=meta.model_name,
             model_version=meta.model_version,
-            image=ImageSize(width=image.shape[1], height=image.shape[0]),
+            image=ImageSize(width=header.width, height=header.height),
             timings=Timings(
                 decode_ms=(t1 - t0) * 1e3,
                 preprocess_ms=(t2 - t1) * 1e3,

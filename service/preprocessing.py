@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from model import camera
+from model.image_tensor import to_network_tensor
 from service.errors import RequestError
 
 SUPPORTED_FORMATS = "JPEG, PNG, BMP or WebP"
@@ -122,8 +123,12 @@ def check_pixel_limit(header: ImageHeader, max_pixels: int) -> None:
         )
 
 
-def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
-    """Bytes -> (H, W, 3) uint8 RGB after the header check; RequestError(400) when OpenCV cannot decode."""
+def decode_image(data: bytes, max_pixels: int, reduction: int = 1) -> np.ndarray:
+    """Bytes -> (H, W, 3) uint8 RGB after the header check; RequestError(400) when OpenCV cannot decode.
+
+    `reduction` r > 1 (JPEG only, see `jpeg_reduction`) has libjpeg decode straight to 1/r of the size in
+    the DCT domain, several times faster than a full decode followed by a resize.
+    """
     import cv2
 
     header = read_image_header(data)
@@ -131,10 +136,38 @@ def decode_image(data: bytes, max_pixels: int) -> np.ndarray:
     if header.format == "jpeg" and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
         # libjpeg pads a truncated JPEG with grey and only warns; a cut-off frame must not be served.
         raise RequestError(400, "truncated JPEG (no end-of-image marker)", field="image")
-    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None or bgr.ndim != 3:
+    if reduction not in _REDUCED_FLAGS or (reduction > 1 and header.format != "jpeg"):
+        raise ValueError(f"reduction {reduction} is not one of 1, 2, 4, 8 (2-8 for JPEG only)")
+    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), getattr(cv2, _REDUCED_FLAGS[reduction]))
+    expected_hw = (header.height // reduction, header.width // reduction)
+    if bgr is None or bgr.ndim != 3 or bgr.shape[:2] != expected_hw:
         raise RequestError(400, f"corrupt or truncated {header.format} image", field="image")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+_REDUCED_FLAGS = {
+    1: "IMREAD_COLOR",
+    2: "IMREAD_REDUCED_COLOR_2",
+    4: "IMREAD_REDUCED_COLOR_4",
+    8: "IMREAD_REDUCED_COLOR_8",
+}
+
+
+def jpeg_reduction(header: ImageHeader, input_hw: tuple[int, int]) -> int:
+    """The largest libjpeg scale 1/r (r = 8, 4, 2) that still leaves the network input a downscale.
+
+    Used only when r divides both sides, so the reduced image is exactly the original scaled by 1/r (pixel
+    i covers original pixels [r i, r i + r)) and K follows by the same scale; otherwise 1 (full decode).
+    Pixels differ from a full decode plus area resize by about half a grey level on average.
+    """
+    if header.format != "jpeg":
+        return 1
+    scale = min(input_hw[0] / header.height, input_hw[1] / header.width)
+    for reduction in (8, 4, 2):
+        fits = header.width % reduction == 0 and header.height % reduction == 0
+        if fits and scale * reduction <= 1.0:
+            return reduction
+    return 1
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -221,11 +254,17 @@ def prepare_frame(
     input_hw: tuple[int, int],
     mean: tuple[float, float, float],
     std: tuple[float, float, float],
+    reduction: int = 1,
 ) -> PreparedFrame:
-    """Letterbox image and K with the training function, then scale to [0, 1] and normalise."""
-    boxed = camera.letterbox(image_rgb, K, input_hw)
-    scale = np.asarray(std, dtype=np.float32) * 255.0
-    offset = np.asarray(mean, dtype=np.float32) * 255.0
-    normalised = (boxed.image.astype(np.float32) - offset) / scale
-    tensor = np.ascontiguousarray(normalised.transpose(2, 0, 1)[None])
+    """Letterbox image and K with the training function, then normalise.
+
+    K is always the original frame's; `reduction` r says the decoder already shrank the image by 1/r, so
+    the letterbox starts from K scaled by 1/r and the mapping back to original pixels includes it.
+    """
+    pre_scale = camera.scale_translate(1.0 / reduction, 1.0 / reduction)
+    K_decoded = camera.transform_intrinsics(camera.as_intrinsics(K), pre_scale)
+    boxed = camera.letterbox(image_rgb, K_decoded, input_hw)
+    if reduction != 1:
+        boxed = camera.Letterboxed(boxed.image, boxed.intrinsics, boxed.transform @ pre_scale)
+    tensor = to_network_tensor(boxed.image, mean, std)[None]
     return PreparedFrame(tensor, boxed.intrinsics.astype(np.float32)[None], boxed)
