@@ -40,6 +40,7 @@ from service.preprocessing import (
     check_pixel_limit,
     check_principal_point,
     decode_image,
+    jpeg_reduction,
     parse_intrinsics,
     prepare_frame,
     read_image_header,
@@ -109,7 +110,7 @@ class ParsedPredict:
 @dataclass(frozen=True)
 class PredictOutcome:
     response: schemas.PredictResponse
-    image_rgb: np.ndarray
+    image_rgb: np.ndarray  # as decoded: the full frame when run_predict was asked for it
     K: np.ndarray
 
 
@@ -217,33 +218,40 @@ def _class_names(state: AppState) -> tuple[str, ...]:
 # The pipeline
 
 
-def _decode_and_prepare(parsed: ParsedPredict, state: AppState) -> tuple:
+def _decode_and_prepare(parsed: ParsedPredict, state: AppState, full_image: bool) -> tuple:
+    """Header checks, decode and letterbox; a large JPEG decodes straight to a reduced size unless the full
+    image is wanted (to draw on) or settings.fast_jpeg_decode is off."""
     assert state.engine is not None
     meta = state.engine.metadata
     t0 = time.perf_counter()
     header = read_image_header(parsed.image_bytes)
     check_pixel_limit(header, state.settings.max_pixels)
     check_principal_point(parsed.K, header.width, header.height, parsed.K_from_matrix)
-    image = decode_image(parsed.image_bytes, state.settings.max_pixels)
+    fast = state.settings.fast_jpeg_decode and not full_image
+    reduction = jpeg_reduction(header, meta.input_hw) if fast else 1
+    image = decode_image(parsed.image_bytes, state.settings.max_pixels, reduction)
     t1 = time.perf_counter()
-    frame = prepare_frame(image, parsed.K, meta.input_hw, meta.image_mean, meta.image_std)
+    frame = prepare_frame(image, parsed.K, meta.input_hw, meta.image_mean, meta.image_std, reduction)
     t2 = time.perf_counter()
-    return image, frame, (t1 - t0) * 1e3, (t2 - t1) * 1e3
+    return header, image, frame, (t1 - t0) * 1e3, (t2 - t1) * 1e3
 
 
-async def run_predict(request: Request, state: AppState) -> PredictOutcome:
+async def run_predict(request: Request, state: AppState, full_image: bool = False) -> PredictOutcome:
     started = time.perf_counter()
     parsed = await parse_predict_request(request, state)
     if state.scheduler is None or state.engine is None or not state.ready:
         raise OverloadedError(state.settings.retry_after_s)
     async with state.scheduler.admission():
-        image, frame, decode_ms, preprocess_ms = await run_in_threadpool(_decode_and_prepare, parsed, state)
+        header, image, frame, decode_ms, preprocess_ms = await run_in_threadpool(
+            _decode_and_prepare, parsed, state, full_image
+        )
         result = await state.scheduler.infer(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
         meta = state.engine.metadata
         detections = build_detections(
-            result.outputs, frame, parsed.K, image.shape[:2], parsed.options, meta.class_names, meta.obj_ids
-        )
+            result.outputs, frame, parsed.K, (header.height, header.width), parsed.options,
+            meta.class_names, meta.obj_ids,
+        )  # fmt: skip
         finished = time.perf_counter()
     timings = schemas.Timings(
         decode_ms=decode_ms,
@@ -258,7 +266,7 @@ async def run_predict(request: Request, state: AppState) -> PredictOutcome:
         request_id=request.state.request_id,
         model_name=meta.model_name,
         model_version=meta.model_version,
-        image=schemas.ImageSize(width=image.shape[1], height=image.shape[0]),
+        image=schemas.ImageSize(width=header.width, height=header.height),
         timings=timings,
         detections=detections,
     )
@@ -331,7 +339,9 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
         if state.engine is None:
             if settings.model_path is None:
                 raise ConfigError("no model: set TINYPOSE_MODEL_PATH or pass --model")
-            state.engine = load_engine(settings.model_path, settings.providers, settings.intra_op_threads)
+            state.engine = load_engine(
+                settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin
+            )
         state.metrics.model_load_seconds.set(state.engine.load_seconds)
         state.metrics.model_warmup_seconds.set(state.engine.warm_up(settings.warmup_runs))
         state.scheduler = InferenceScheduler(
@@ -398,7 +408,7 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
     async def predict_visualize(request: Request) -> Response:
         from service.visualize import render_detections
 
-        outcome = await run_predict(request, state)
+        outcome = await run_predict(request, state, full_image=True)
         boxes = state.engine.metadata.object_boxes if state.engine else None
         jpeg = await run_in_threadpool(
             render_detections, outcome.image_rgb, outcome.response.detections, outcome.K, boxes

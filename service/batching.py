@@ -127,6 +127,10 @@ class InferenceScheduler:
         while True:
             first = await self._queue.get()
             batch = [first]
+            # Whatever already waits joins at once; only then wait up to the timeout for more. With a
+            # timeout of 0 a lone request never waits, and under load the engine takes the whole queue.
+            while len(batch) < self.batch_max_size and not self._queue.empty():
+                batch.append(self._queue.get_nowait())
             deadline = time.perf_counter() + self.batch_timeout_s
             while len(batch) < self.batch_max_size:
                 remaining = deadline - time.perf_counter()

@@ -20,6 +20,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--port", type=int, help="port (default 8000, $TINYPOSE_PORT)")
     serve.add_argument("--providers", help="comma-separated onnxruntime providers, in priority order")
     serve.add_argument("--intra-op-threads", type=int, help="onnxruntime intra-op threads (0 = per core)")
+    serve.add_argument(
+        "--intra-op-spin",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="idle onnxruntime threads busy-wait (default on; --no-intra-op-spin frees the cores for HTTP)",
+    )
     serve.add_argument("--api-key", help="require this X-API-Key (prefer $TINYPOSE_API_KEY)")
     serve.add_argument("--max-body-bytes", type=int)
     serve.add_argument("--max-pixels", type=int)
@@ -27,6 +33,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--queue-size", type=int, help="waiting requests before answering 503")
     serve.add_argument("--batch-max-size", type=int, help="micro-batching: requests per engine call")
     serve.add_argument("--batch-timeout-ms", type=float, help="micro-batching: wait for a batch to fill")
+    serve.add_argument(
+        "--fast-jpeg-decode",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="decode large JPEGs at 1/2-1/8 size when the engine input is that much smaller (default on)",
+    )
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=run_serve)
 
@@ -56,6 +68,7 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         port=args.port,
         providers=args.providers,
         intra_op_threads=args.intra_op_threads,
+        intra_op_spin=args.intra_op_spin,
         api_key=args.api_key,
         max_body_bytes=args.max_body_bytes,
         max_pixels=args.max_pixels,
@@ -63,6 +76,7 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         queue_size=args.queue_size,
         batch_max_size=args.batch_max_size,
         batch_timeout_ms=args.batch_timeout_ms,
+        fast_jpeg_decode=args.fast_jpeg_decode,
     )
 
 
@@ -76,7 +90,9 @@ def run_serve(args: argparse.Namespace) -> int:
     settings = _settings_from_args(args)
     if settings.model_path is None:
         raise ConfigError("--model: no model given (or set TINYPOSE_MODEL_PATH)")
-    engine = load_engine(settings.model_path, settings.providers, settings.intra_op_threads)
+    engine = load_engine(
+        settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin
+    )
     print(
         f"tinypose serve: {engine.metadata.model_name} {engine.metadata.model_version} "
         f"on {engine.providers}, http://{settings.host}:{settings.port}",

@@ -208,7 +208,9 @@ def _is_number(value: object) -> bool:
 class Engine:
     """An onnxruntime session and the engine's metadata; `run` is thread-safe and releases the GIL."""
 
-    def __init__(self, path: Path | str, providers: list[str], intra_op_threads: int = 0) -> None:
+    def __init__(
+        self, path: Path | str, providers: list[str], intra_op_threads: int = 0, spin: bool = True
+    ) -> None:
         import onnxruntime as ort
 
         self.path = Path(path)
@@ -218,6 +220,9 @@ class Engine:
         options = ort.SessionOptions()
         options.intra_op_num_threads = int(intra_op_threads)
         options.log_severity_level = 3
+        # Spinning keeps idle intra-op threads busy-waiting for the next operator: the fastest choice when the
+        # engine owns the cores, but on a small CPU it takes them from the HTTP work between engine calls.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
         try:
             self.session = ort.InferenceSession(str(self.path), sess_options=options, providers=providers)
         except Exception as err:  # onnxruntime raises several private exception types for a bad file
@@ -264,10 +269,13 @@ class Engine:
         return time.perf_counter() - started
 
 
-def load_engine(path: Path | str, providers: list[str], intra_op_threads: int = 0) -> Engine:
+def load_engine(
+    path: Path | str, providers: list[str], intra_op_threads: int = 0, spin: bool = True
+) -> Engine:
     """Open an engine with the available subset of `providers` (see settings.resolve_providers)."""
     import onnxruntime as ort
 
     from service.settings import resolve_providers
 
-    return Engine(path, resolve_providers(providers, ort.get_available_providers()), intra_op_threads)
+    available = ort.get_available_providers()
+    return Engine(path, resolve_providers(providers, available), intra_op_threads, spin)

@@ -32,13 +32,31 @@ class ServiceSettings(BaseSettings):
         description="onnxruntime execution providers in priority order (comma separated in the env var).",
     )
     intra_op_threads: int = Field(0, ge=0, description="onnxruntime intra-op threads; 0 = one per core.")
+    intra_op_spin: bool = Field(
+        True, description="Let idle onnxruntime threads busy-wait between operators (off: yield the cores)."
+    )
     api_key: SecretStr | None = Field(None, description="When set, clients must send it as X-API-Key.")
     max_body_bytes: int = Field(10 * 1024 * 1024, gt=0, description="Largest accepted request body.")
     max_pixels: int = Field(40_000_000, gt=0, description="Largest accepted image (width x height).")
     max_concurrency: int = Field(1, ge=1, description="Engine calls running at the same time.")
     queue_size: int = Field(16, ge=0, description="Requests that may wait; beyond that the answer is 503.")
-    batch_max_size: int = Field(1, ge=1, description="Dynamic micro-batching: requests per engine call.")
-    batch_timeout_ms: float = Field(2.0, ge=0.0, description="How long a batch waits for more requests.")
+    batch_max_size: int = Field(
+        4,
+        ge=1,
+        description="Dynamic micro-batching: at most this many waiting requests share one engine call "
+        "(1 = off). On a 2-core CPU batches of 2-4 raise engine throughput by 8-12 %.",
+    )
+    batch_timeout_ms: float = Field(
+        0.0,
+        ge=0.0,
+        description="How long a batch waits for more requests after taking those already queued; 0 = never "
+        "wait, so a lone request is not delayed.",
+    )
+    fast_jpeg_decode: bool = Field(
+        True,
+        description="Decode large JPEGs at 1/2, 1/4 or 1/8 size in libjpeg when the engine input is that "
+        "much smaller (about 2x faster; pixels within half a grey level of a full decode and resize).",
+    )
     warmup_runs: int = Field(2, ge=0, description="Engine calls at start-up before /readyz says ready.")
     retry_after_s: int = Field(1, ge=1, description="Retry-After of a 503 when the queue is full.")
     host: str = "127.0.0.1"
