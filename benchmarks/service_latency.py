@@ -11,7 +11,6 @@ on 127.0.0.1 and reports: /predict p50 at concurrency 1 on a 640x480 JPEG vs the
 from __future__ import annotations
 
 import argparse
-import asyncio
 import socket
 import subprocess
 import sys
@@ -87,9 +86,9 @@ def main() -> int:
         process, url = start_server(model, args.serve_args.split())
         try:
             rss = resident_mib(process.pid)
-            http1 = asyncio.run(run_http(url, image, INTRINSICS, "concurrency", 1, 0, args.duration, None))
+            http1 = run_http(url, image, INTRINSICS, "concurrency", 1, 0, args.duration, None)
             raw1 = run_raw_engine(model, image, INTRINSICS, 1, args.duration, None)
-            http4 = asyncio.run(run_http(url, image, INTRINSICS, "concurrency", 4, 0, args.duration, None))
+            http4 = run_http(url, image, INTRINSICS, "concurrency", 4, 0, args.duration, None)
             raw4 = run_raw_engine(model, image, INTRINSICS, 4, args.duration, None)
             rss_after = resident_mib(process.pid)
         finally:

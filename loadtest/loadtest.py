@@ -13,8 +13,9 @@ and latency on the same frame, so the service overhead is a ratio.
 from __future__ import annotations
 
 import argparse
-import asyncio
+import http.client
 import json
+import queue
 import sys
 import threading
 import time
@@ -75,7 +76,49 @@ def check_local(url: str) -> None:
         raise SystemExit(f"loadtest: refusing {url}: only 127.0.0.1 / localhost may be load-tested")
 
 
-async def run_http(
+def encode_predict_body(image: bytes, intrinsics: tuple[float, float, float, float]) -> tuple[bytes, str]:
+    """The multipart /predict body (encoded once by httpx) and its Content-Type."""
+    import httpx
+
+    fields = dict(zip(("fx", "fy", "cx", "cy"), (repr(v) for v in intrinsics), strict=True))
+    request = httpx.Request("POST", "http://127.0.0.1/predict", files={"image": ("frame.jpg", image)},
+                            data=fields)  # fmt: skip
+    return request.read(), request.headers["content-type"]
+
+
+class _Connection:
+    """One keep-alive HTTP/1.1 connection of the standard library, reopened after a failure.
+
+    The generator shares the CPU with the server it measures, so its own cost per request must be small:
+    a request costs about 0.4 ms of client CPU here, against about 1.9 ms through httpx's AsyncClient,
+    and everything the client spends is otherwise measured as service overhead.
+    """
+
+    def __init__(self, url: str, timeout_s: float) -> None:
+        parsed = urlparse(url)
+        self.host, self.port = parsed.hostname or "127.0.0.1", parsed.port or 80
+        self.timeout_s = timeout_s
+        self.conn: http.client.HTTPConnection | None = None
+
+    def post(self, path: str, body: bytes, headers: dict[str, str]) -> int:
+        if self.conn is None:
+            self.conn = http.client.HTTPConnection(self.host, self.port, timeout=self.timeout_s)
+        try:
+            self.conn.request("POST", path, body=body, headers=headers)
+            response = self.conn.getresponse()
+            response.read()
+            return response.status
+        except (OSError, http.client.HTTPException):
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+
+
+def run_http(
     url: str,
     image: bytes,
     intrinsics: tuple[float, float, float, float],
@@ -85,56 +128,77 @@ async def run_http(
     duration_s: float,
     max_requests: int | None,
     api_key: str | None = None,
+    max_in_flight: int = 64,
 ) -> Report:
-    import httpx
+    """POST the frame to /predict in closed-loop (`concurrency`) or open-loop (`rate`) mode.
 
-    fields = dict(zip(("fx", "fy", "cx", "cy"), (repr(v) for v in intrinsics), strict=True))
-    headers = {"X-API-Key": api_key} if api_key else {}
+    In rate mode, latency counts from each request's scheduled start, so a server that stalls is not
+    hidden by the generator waiting for it (coordinated omission); at most `max_in_flight` requests are
+    outstanding, and a start that finds them all busy waits, still timed from its schedule.
+    """
+    check_local(url)
+    body, content_type = encode_predict_body(image, intrinsics)
+    headers = {"Content-Type": content_type, **({"X-API-Key": api_key} if api_key else {})}
     latencies: list[float] = []
     errors: Counter = Counter()
-    limits = httpx.Limits(
-        max_connections=max(concurrency, 64), max_keepalive_connections=max(concurrency, 64)
-    )
-    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60, limits=limits) as client:
+    lock = threading.Lock()
+    budget = max_requests if max_requests is not None else 10**12
+    started = time.perf_counter()
+    deadline = started + duration_s
 
-        async def one(scheduled: float) -> None:
-            try:
-                response = await client.post("/predict", files={"image": ("frame.jpg", image)}, data=fields)
-                status = response.status_code
-            except httpx.HTTPError as err:
-                status = type(err).__name__
+    def record(connection: _Connection, scheduled: float) -> None:
+        try:
+            status: int | str = connection.post("/predict", body, headers)
+        except (OSError, http.client.HTTPException) as err:
+            status = type(err).__name__
+        finished = time.perf_counter()
+        with lock:
             if status == 200:
-                latencies.append(time.perf_counter() - scheduled)
+                latencies.append(finished - scheduled)
             else:
                 errors[status] += 1
 
-        started = time.perf_counter()
-        deadline = started + duration_s
-        budget = max_requests if max_requests is not None else 10**12
-        if mode == "concurrency":
-            issued = 0
+    if mode == "concurrency":
+        issued = [0]
 
-            async def worker() -> None:
-                nonlocal issued
-                while time.perf_counter() < deadline and issued < budget:
-                    issued += 1
-                    await one(time.perf_counter())
+        def closed_loop() -> None:
+            connection = _Connection(url, timeout_s=60)
+            try:
+                while time.perf_counter() < deadline:
+                    with lock:
+                        if issued[0] >= budget:
+                            return
+                        issued[0] += 1
+                    record(connection, time.perf_counter())
+            finally:
+                connection.close()
 
-            await asyncio.gather(*(worker() for _ in range(concurrency)))
-        else:
-            tasks = []
-            interval = 1.0 / rate
-            index = 0
-            while index < budget:
-                scheduled = started + index * interval
-                if scheduled >= deadline:
-                    break
-                await asyncio.sleep(max(0.0, scheduled - time.perf_counter()))
-                tasks.append(asyncio.create_task(one(scheduled)))
-                index += 1
-            await asyncio.gather(*tasks)
-        elapsed = time.perf_counter() - started
-    return summarise(f"http {mode}", latencies, elapsed, errors)
+        workers = [threading.Thread(target=closed_loop) for _ in range(concurrency)]
+    else:
+        schedule: queue.Queue[float | None] = queue.Queue()
+        count = 0
+        while count < budget and started + count / rate < deadline:
+            schedule.put(started + count / rate)
+            count += 1
+
+        def open_loop() -> None:
+            connection = _Connection(url, timeout_s=60)
+            try:
+                while (scheduled := schedule.get()) is not None:
+                    time.sleep(max(0.0, scheduled - time.perf_counter()))
+                    record(connection, scheduled)
+            finally:
+                connection.close()
+
+        size = max(1, min(max_in_flight, count))
+        for _ in range(size):
+            schedule.put(None)
+        workers = [threading.Thread(target=open_loop) for _ in range(size)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    return summarise(f"http {mode}", latencies, time.perf_counter() - started, errors)
 
 
 def run_raw_engine(
@@ -200,8 +264,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--duration must be in (0, {MAX_DURATION_S:g}]")
     intrinsics = tuple(float(v) for v in args.intrinsics.split(","))
     image = args.image.read_bytes() if args.image else synthetic_jpeg()
-    reports = [asyncio.run(run_http(args.url, image, intrinsics, args.mode, args.concurrency, args.rate,
-                                    args.duration, args.max_requests, args.api_key))]  # fmt: skip
+    reports = [run_http(args.url, image, intrinsics, args.mode, args.concurrency, args.rate, args.duration,
+                        args.max_requests, args.api_key)]  # fmt: skip
     if args.model:
         threads = args.concurrency if args.mode == "concurrency" else 1
         reports.append(

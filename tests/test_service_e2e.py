@@ -113,8 +113,31 @@ def test_async_client_against_the_real_server(server: str) -> None:
             return await asyncio.gather(*calls)
 
     results = asyncio.run(go())
-    assert all(r.detections == results[0].detections for r in results)
+    # Concurrent requests may share one micro-batched engine call: equal up to float rounding.
+    for result in results[1:]:
+        assert [d.class_id for d in result.detections] == [d.class_id for d in results[0].detections]
+        for mine, first in zip(result.detections, results[0].detections, strict=True):
+            np.testing.assert_allclose(mine.translation_m, first.translation_m, rtol=1e-4, atol=1e-6)
+            np.testing.assert_allclose(mine.box_xyxy, first.box_xyxy, rtol=1e-4, atol=1e-3)
     assert len({r.request_id for r in results}) == 3
+
+
+def test_load_generator_is_bounded_and_counts_every_request(server: str, engine_path: Path) -> None:
+    sys.path.insert(0, str(REPO / "loadtest"))
+    from loadtest import main as loadtest_main
+    from loadtest import run_http, run_raw_engine
+
+    frame = rendered_frame()
+    closed = run_http(server, frame, (600.0, 600.0, 320.0, 240.0), "concurrency", 2, 0, 30.0, max_requests=6)
+    assert closed.requests == 6 and not closed.errors_by_status and closed.p50_ms > 0
+    started = time.perf_counter()
+    opened = run_http(server, frame, (600.0, 600.0, 320.0, 240.0), "rate", 0, 20.0, 0.5, max_requests=None)
+    assert time.perf_counter() - started < 20  # 10 scheduled starts in 0.5 s, then the stragglers finish
+    assert opened.requests == 10 and not opened.errors_by_status
+    raw = run_raw_engine(engine_path, frame, (600.0, 600.0, 320.0, 240.0), 1, 30.0, max_requests=3)
+    assert raw.requests == 3
+    with pytest.raises(SystemExit, match="refusing"):
+        loadtest_main(["--url", "http://192.0.2.1:8000", "--max-requests", "1"])
 
 
 @pytest.fixture(scope="module")
