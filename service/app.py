@@ -343,7 +343,8 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
                 settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin
             )
         state.metrics.model_load_seconds.set(state.engine.load_seconds)
-        state.metrics.model_warmup_seconds.set(state.engine.warm_up(settings.warmup_runs))
+        warmup_seconds = state.engine.warm_up(settings.warmup_runs, settings.batch_max_size)
+        state.metrics.model_warmup_seconds.set(warmup_seconds)
         state.scheduler = InferenceScheduler(
             state.engine,
             state.metrics,

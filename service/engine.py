@@ -260,12 +260,15 @@ class Engine:
         K = np.array([[focal, 0.0, width / 2], [0.0, focal, height / 2], [0.0, 0.0, 1.0]], dtype=np.float32)
         return images, np.repeat(K[None], batch, axis=0)
 
-    def warm_up(self, runs: int = 2) -> float:
-        """Run the engine `runs` times so the first request does not pay allocation costs; returns seconds."""
+    def warm_up(self, runs: int = 2, max_batch: int = 1) -> float:
+        """Run the engine `runs` times at batch 1, then once at `max_batch`, so that neither the first
+        request nor the first full micro-batch pays onnxruntime's allocations; returns seconds."""
         started = time.perf_counter()
         images, intrinsics = self.dummy_inputs()
         for _ in range(runs):
             self.run(images, intrinsics)
+        if runs and max_batch > 1:
+            self.run(*self.dummy_inputs(max_batch))
         return time.perf_counter() - started
 
 
