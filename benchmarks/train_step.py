@@ -5,11 +5,15 @@ in the same run is the forward pass alone in training mode, so the printed ratio
 the losses, the backward pass and the optimiser add on top. Run: `python benchmarks/train_step.py`;
 `--profile` prints where the time goes (torch.profiler, forward+loss and backward+step apart, by self CPU).
 
+The second baseline is the step's FLOP floor: the forward FLOPs of model + losses (2 x MAC over matmul, conv
+and attention, `torch.utils.flop_counter`) times 3 (the backward pass computes two products per forward
+product: gradients of the inputs and of the weights), divided by the float32 GEMM rate measured in the same
+run. No implementation of the same float32 computation can step faster than that floor on this CPU.
+
 Measured (2026-12, 2 shared cores, AVX2, interleaved with the pre-optimisation tree): 4.3 s -> 3.9 s at
-640; 1.92 s -> 1.72 s at 320x320, batch 4, 4 groups. The 2.0 s target is below this machine's floor for
-the unchanged computation: the matrix products (decoder FFN over 2 x 1300 queries, ViT, heads; ~80 GFLOP/s,
-MKL's peak here), the flash attention of the three global ViT blocks over 1600 tokens and the projector's
-convolutions alone take ~3.3 s of self CPU per step.
+640; 1.92 s -> 1.72 s at 320x320, batch 4, 4 groups. At 640, batch 2, 13 groups the forward pass is 64.0
+GFLOP (the decoder's 2 x 1300 queries add 22 to the ViT's 2 x 21), so a step is ~192 GFLOP: 2.2 s at this
+CPU's 85-86 GFLOP/s, above the 2.0 s target before a single softmax or LayerNorm is counted.
 """
 
 from __future__ import annotations
@@ -23,13 +27,16 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from model.config import ModelConfig
-from model.tinydetr_pose import build_model
-from training.config import OptimConfig
-from training.losses import LossConfig, SetCriterion
-from training.matcher import HungarianMatcher
-from training.optim import build_optimizer
+from latency import matmul_flops_per_second  # noqa: E402
+
+from model.config import ModelConfig  # noqa: E402
+from model.tinydetr_pose import build_model  # noqa: E402
+from training.config import OptimConfig  # noqa: E402
+from training.losses import LossConfig, SetCriterion  # noqa: E402
+from training.matcher import HungarianMatcher  # noqa: E402
+from training.optim import build_optimizer  # noqa: E402
 
 
 def synthetic_batch(batch: int, size: int, objects: int, num_classes: int, points: int):
@@ -51,6 +58,15 @@ def synthetic_batch(batch: int, size: int, objects: int, num_classes: int, point
             }
         )
     return images, K, targets
+
+
+def forward_loss_flops(model, criterion, images, K, targets, size: int) -> float:  # noqa: ANN001
+    """FLOPs (2 x MAC) of one forward pass plus the losses, counted by torch's FlopCounterMode."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:  # with autograd on, as in training
+        criterion(model(images, K), targets, (size, size))
+    return float(counter.get_total_flops())
 
 
 def profile_step(model, criterion, optimizer, images, K, targets, size: int, rows: int = 25) -> None:
@@ -119,6 +135,9 @@ def main() -> None:
         return
     base = timed(forward_only)
     step = timed(train_step)
+    gemm = max(matmul_flops_per_second(), matmul_flops_per_second())
+    step_flops = 3.0 * forward_loss_flops(model, criterion, images, K, targets, args.size)
+    floor = step_flops / gemm
     median_base, median_step = statistics.median(base), statistics.median(step)
     print(f"input {args.batch}x3x{args.size}x{args.size}, {args.groups} groups, {args.objects} objects/img, "
           f"{args.threads} threads, {args.repeats} runs (median / min)")  # fmt: skip
@@ -127,6 +146,8 @@ def main() -> None:
           f"= {args.batch / median_step:.2f} images/s")  # fmt: skip
     print(f"ratio step / forward: {median_step / median_base:.2f}x; target <= 2.0 s, reference 4.3 s "
           f"({4.3 / median_step:.2f}x faster than the reference)")  # fmt: skip
+    print(f"FLOP floor: {step_flops / 1e9:.0f} GFLOP per step (3 x forward) at {gemm / 1e9:.1f} GFLOP/s "
+          f"= {floor:.2f} s; step / floor = {median_step / floor:.2f}x")  # fmt: skip
 
 
 if __name__ == "__main__":
