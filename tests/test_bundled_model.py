@@ -33,3 +33,21 @@ def test_bundled_engine_keeps_its_pinned_accuracy_on_the_heldout_split(tmp_path)
     assert measured["detection_score_threshold"] == pinned["detection_score_threshold"]
     assert measured["auc_adds_mean"] >= pinned["auc_adds_mean"] - ALLOWED_DROP, measured
     assert measured["detection_recall"] >= pinned["detection_recall"] - ALLOWED_DROP, measured
+
+
+@pytest.mark.slow
+def test_sample_frame_is_regenerated_by_its_seed_and_scored(tmp_path):
+    """The README's sample frame comes from SAMPLE_SYNTH_ARGS: same objects and poses, and it is scored."""
+    import numpy as np
+
+    from training.evaluation.heldout import sample_frame_report
+
+    rows = sample_frame_report(ONNX, tmp_path / "sample")
+    scene_gt = json.loads((tmp_path / "sample" / "sample" / "000000" / "scene_gt.json").read_text())["0"]
+    sample = json.loads((ROOT / "examples" / "sample_frame.json").read_text())
+    assert [gt["obj_id"] for gt in scene_gt] == [obj["obj_id"] for obj in sample["objects"]]
+    for gt, obj in zip(scene_gt, sample["objects"], strict=True):
+        np.testing.assert_allclose(np.reshape(gt["cam_R_m2c"], (3, 3)), obj["R"], atol=1e-9)
+        np.testing.assert_allclose(np.asarray(gt["cam_t_m2c"]) / 1000.0, obj["t_m"], atol=1e-9)
+    assert sorted(row["obj_id"] for row in rows) == sorted(obj["obj_id"] for obj in sample["objects"])
+    assert all(np.isfinite(row["adds_over_diameter"]) for row in rows)
