@@ -6,7 +6,7 @@
 #       --seed 2 --workers 2 --objects-per-image 3,5 --split val_synt
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
 # * 6 of the 21 YCB-V objects (cracker box, tomato soup can, mustard bottle, bleach cleanser, mug, power
-#   drill): with about an hour of CPU training each object needs enough views; these six span boxes,
+#   drill): with a few hours of CPU training each object needs enough views; these six span boxes,
 #   cylinders, bottles and handled shapes. Add objects with data.objects and model.num_classes/class_names.
 # * 256x320 input: exactly half the 640x480 YCB-V frame (letterboxed to 240 + 2 x 8 rows of padding), so
 #   objects stay 50-125 px tall, 3-8 patches; 5x fewer tokens than 640x640.
