@@ -36,15 +36,7 @@ from service.engine import Engine, EngineMetadata, load_engine
 from service.errors import OverloadedError, RequestError
 from service.metrics import ServiceMetrics
 from service.pipeline import PredictOptions, build_detections, parse_options
-from service.preprocessing import (
-    check_pixel_limit,
-    check_principal_point,
-    decode_image,
-    jpeg_reduction,
-    parse_intrinsics,
-    prepare_frame,
-    read_image_header,
-)
+from service.preprocessing import decode_and_prepare, parse_intrinsics
 from service.settings import ServiceSettings
 
 SERVICE_VERSION = "0.1.0"
@@ -218,44 +210,30 @@ def _class_names(state: AppState) -> tuple[str, ...]:
 # The pipeline
 
 
-def _decode_and_prepare(parsed: ParsedPredict, state: AppState, full_image: bool) -> tuple:
-    """Header checks, decode and letterbox; a large JPEG decodes straight to a reduced size unless the full
-    image is wanted (to draw on) or settings.fast_jpeg_decode is off."""
-    assert state.engine is not None
-    meta = state.engine.metadata
-    t0 = time.perf_counter()
-    header = read_image_header(parsed.image_bytes)
-    check_pixel_limit(header, state.settings.max_pixels)
-    check_principal_point(parsed.K, header.width, header.height, parsed.K_from_matrix)
-    fast = state.settings.fast_jpeg_decode and not full_image
-    reduction = jpeg_reduction(header, meta.input_hw) if fast else 1
-    image = decode_image(parsed.image_bytes, state.settings.max_pixels, reduction)
-    t1 = time.perf_counter()
-    frame = prepare_frame(image, parsed.K, meta.input_hw, meta.image_mean, meta.image_std, reduction)
-    t2 = time.perf_counter()
-    return header, image, frame, (t1 - t0) * 1e3, (t2 - t1) * 1e3
-
-
 async def run_predict(request: Request, state: AppState, full_image: bool = False) -> PredictOutcome:
     started = time.perf_counter()
     parsed = await parse_predict_request(request, state)
     if state.scheduler is None or state.engine is None or not state.ready:
         raise OverloadedError(state.settings.retry_after_s)
+    meta = state.engine.metadata
     async with state.scheduler.admission():
-        header, image, frame, decode_ms, preprocess_ms = await run_in_threadpool(
-            _decode_and_prepare, parsed, state, full_image
-        )
+        # The full frame only when it is drawn on; otherwise a large JPEG may decode reduced.
+        decoded = await run_in_threadpool(
+            decode_and_prepare, parsed.image_bytes, parsed.K, parsed.K_from_matrix, meta.input_hw,
+            meta.image_mean, meta.image_std, state.settings.max_pixels,
+            state.settings.fast_jpeg_decode and not full_image,
+        )  # fmt: skip
+        header, frame = decoded.header, decoded.frame
         result = await state.scheduler.infer(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
-        meta = state.engine.metadata
         detections = build_detections(
             result.outputs, frame, parsed.K, (header.height, header.width), parsed.options,
             meta.class_names, meta.obj_ids,
         )  # fmt: skip
         finished = time.perf_counter()
     timings = schemas.Timings(
-        decode_ms=decode_ms,
-        preprocess_ms=preprocess_ms,
+        decode_ms=decoded.decode_ms,
+        preprocess_ms=decoded.preprocess_ms,
         queue_ms=result.queue_ms,
         inference_ms=result.inference_ms,
         postprocess_ms=(finished - t3) * 1e3,
@@ -270,7 +248,7 @@ async def run_predict(request: Request, state: AppState, full_image: bool = Fals
         timings=timings,
         detections=detections,
     )
-    return PredictOutcome(response, image, parsed.K)
+    return PredictOutcome(response, decoded.image_rgb, parsed.K)
 
 
 # ----------------------------------------------------------------------------------------------------------

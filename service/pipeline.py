@@ -16,15 +16,7 @@ import numpy as np
 from model import camera
 from service.engine import Engine, EngineOutputs
 from service.errors import RequestError
-from service.preprocessing import (
-    PreparedFrame,
-    check_pixel_limit,
-    check_principal_point,
-    decode_image,
-    jpeg_reduction,
-    prepare_frame,
-    read_image_header,
-)
+from service.preprocessing import PreparedFrame, decode_and_prepare
 from service.schemas import Detection, ImageSize, PredictResponse, Timings
 
 DEFAULT_SCORE_THRESHOLD = 0.5
@@ -175,13 +167,11 @@ class LocalPredictor:
         options = options or PredictOptions()
         meta = self.engine.metadata
         t0 = time.perf_counter()
-        header = read_image_header(image_bytes)
-        check_pixel_limit(header, self.max_pixels)
-        check_principal_point(K, header.width, header.height, from_matrix=False)
-        reduction = jpeg_reduction(header, meta.input_hw) if self.fast_jpeg_decode else 1
-        image = decode_image(image_bytes, self.max_pixels, reduction)
-        t1 = time.perf_counter()
-        frame = prepare_frame(image, K, meta.input_hw, meta.image_mean, meta.image_std, reduction)
+        decoded = decode_and_prepare(
+            image_bytes, K, False, meta.input_hw, meta.image_mean, meta.image_std, self.max_pixels,
+            self.fast_jpeg_decode,
+        )  # fmt: skip
+        header, frame = decoded.header, decoded.frame
         t2 = time.perf_counter()
         outputs = self.engine.run(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
@@ -195,8 +185,8 @@ class LocalPredictor:
             model_version=meta.model_version,
             image=ImageSize(width=header.width, height=header.height),
             timings=Timings(
-                decode_ms=(t1 - t0) * 1e3,
-                preprocess_ms=(t2 - t1) * 1e3,
+                decode_ms=decoded.decode_ms,
+                preprocess_ms=decoded.preprocess_ms,
                 queue_ms=0.0,
                 inference_ms=(t3 - t2) * 1e3,
                 postprocess_ms=(t4 - t3) * 1e3,

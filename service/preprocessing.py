@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -129,10 +130,15 @@ def decode_image(data: bytes, max_pixels: int, reduction: int = 1) -> np.ndarray
     `reduction` r > 1 (JPEG only, see `jpeg_reduction`) has libjpeg decode straight to 1/r of the size in
     the DCT domain, several times faster than a full decode followed by a resize.
     """
-    import cv2
-
     header = read_image_header(data)
     check_pixel_limit(header, max_pixels)
+    return _decode_checked(data, header, reduction)
+
+
+def _decode_checked(data: bytes, header: ImageHeader, reduction: int) -> np.ndarray:
+    """Decode bytes whose header was read and checked against the pixel limit."""
+    import cv2
+
     if header.format == "jpeg" and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
         # libjpeg pads a truncated JPEG with grey and only warns; a cut-off frame must not be served.
         raise RequestError(400, "truncated JPEG (no end-of-image marker)", field="image")
@@ -268,3 +274,38 @@ def prepare_frame(
         boxed = camera.Letterboxed(boxed.image, boxed.intrinsics, boxed.transform @ pre_scale)
     tensor = to_network_tensor(boxed.image, mean, std)[None]
     return PreparedFrame(tensor, boxed.intrinsics.astype(np.float32)[None], boxed)
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """A request's image from bytes to network input, with the stage timings the response reports."""
+
+    header: ImageHeader  # the file's format and full size
+    image_rgb: np.ndarray  # as decoded: 1/reduction of the file's size
+    frame: PreparedFrame
+    decode_ms: float
+    preprocess_ms: float
+
+
+def decode_and_prepare(
+    data: bytes,
+    K: np.ndarray,
+    K_from_matrix: bool,
+    input_hw: tuple[int, int],
+    mean: tuple[float, float, float],
+    std: tuple[float, float, float],
+    max_pixels: int,
+    fast_jpeg_decode: bool,
+) -> DecodedFrame:
+    """The one path of the service and `LocalPredictor`: header checks before any decode (pixel limit,
+    principal point), decode (reduced for a large JPEG when `fast_jpeg_decode`), letterbox, normalise."""
+    started = time.perf_counter()
+    header = read_image_header(data)
+    check_pixel_limit(header, max_pixels)
+    check_principal_point(K, header.width, header.height, K_from_matrix)
+    reduction = jpeg_reduction(header, input_hw) if fast_jpeg_decode else 1
+    image = _decode_checked(data, header, reduction)
+    decoded = time.perf_counter()
+    frame = prepare_frame(image, K, input_hw, mean, std, reduction)
+    prepared = time.perf_counter()
+    return DecodedFrame(header, image, frame, (decoded - started) * 1e3, (prepared - decoded) * 1e3)
