@@ -487,6 +487,13 @@ paths:
                   - type: 'null'
                   description: Intrinsics as a 3x3 row-major array (pixels).
                   title: K
+                all_labels:
+                  anyOf:
+                  - type: boolean
+                  - type: 'null'
+                  description: List an object under every class scoring above the threshold (DETR's top-k
+                    over query x class pairs) instead of once, under its best class (the default).
+                  title: All Labels
                 classes:
                   anyOf:
                   - items:
@@ -546,6 +553,10 @@ paths:
               properties:
                 K:
                   description: 'Instead of fx..cy: 3x3 row-major JSON array, pixels.'
+                  type: string
+                all_labels:
+                  description: '''true'': list an object under every class above the threshold, not once
+                    under its best class.'
                   type: string
                 classes:
                   description: Comma-separated class names/ids, or a JSON list.
@@ -642,6 +653,13 @@ paths:
                   - type: 'null'
                   description: Intrinsics as a 3x3 row-major array (pixels).
                   title: K
+                all_labels:
+                  anyOf:
+                  - type: boolean
+                  - type: 'null'
+                  description: List an object under every class scoring above the threshold (DETR's top-k
+                    over query x class pairs) instead of once, under its best class (the default).
+                  title: All Labels
                 classes:
                   anyOf:
                   - items:
@@ -701,6 +719,10 @@ paths:
               properties:
                 K:
                   description: 'Instead of fx..cy: 3x3 row-major JSON array, pixels.'
+                  type: string
+                all_labels:
+                  description: '''true'': list an object under every class above the threshold, not once
+                    under its best class.'
                   type: string
                 classes:
                   description: Comma-separated class names/ids, or a JSON list.

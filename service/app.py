@@ -61,6 +61,11 @@ MULTIPART_SCHEMA = {
         "score_threshold": {**_NUMBER_FIELD, "description": "Keep detections with score >= this (0..1)."},
         "max_detections": {"type": "string", "description": "Keep at most this many (integer >= 1)."},
         "classes": {"type": "string", "description": "Comma-separated class names/ids, or a JSON list."},
+        "all_labels": {
+            "type": "string",
+            "description": "'true': list an object under every class above the threshold, not once "
+            "under its best class.",
+        },
     },
 }
 PREDICT_BODY = {
@@ -167,7 +172,11 @@ def _parse_json_body(body: bytes, state: AppState) -> ParsedPredict:
         raise RequestError(400, "not valid base64", field="image_base64") from None
     K = parse_intrinsics(payload.fx, payload.fy, payload.cx, payload.cy, payload.K)
     options = parse_options(
-        payload.score_threshold, payload.max_detections, payload.classes, _class_names(state)
+        payload.score_threshold,
+        payload.max_detections,
+        payload.classes,
+        _class_names(state),
+        payload.all_labels,
     )
     return ParsedPredict(image_bytes, K, payload.K is not None, options)
 
@@ -195,7 +204,11 @@ async def _parse_multipart(request: Request, state: AppState) -> ParsedPredict:
         K_text = text("K")
         K = parse_intrinsics(text("fx"), text("fy"), text("cx"), text("cy"), K_text)
         options = parse_options(
-            text("score_threshold"), text("max_detections"), text("classes"), _class_names(state)
+            text("score_threshold"),
+            text("max_detections"),
+            text("classes"),
+            _class_names(state),
+            text("all_labels"),
         )
     finally:
         await form.close()

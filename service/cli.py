@@ -51,6 +51,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     predict.add_argument("--api-key", help="X-API-Key for --server")
     predict.add_argument("--score-threshold", type=float)
     predict.add_argument("--max-detections", type=int)
+    predict.add_argument("--all-labels", action="store_true",
+                         help="list an object under every class above the threshold, not once")  # fmt: skip
     predict.add_argument("--annotate", type=Path, help="also write the frame with 3D boxes as JPEG")
     predict.set_defaults(run=run_predict)
 
@@ -129,9 +131,13 @@ def run_predict(args: argparse.Namespace) -> int:
         from service.client import TinyPoseClient
 
         with TinyPoseClient(args.server, api_key=args.api_key) as client:
-            request = (image_bytes, (fx, fy, cx, cy), args.score_threshold, args.max_detections)
-            result = client.predict(*request)
-            jpeg = client.visualize(*request) if args.annotate else None
+            filters = {
+                "score_threshold": args.score_threshold,
+                "max_detections": args.max_detections,
+                "all_labels": args.all_labels,
+            }
+            result = client.predict(image_bytes, (fx, fy, cx, cy), **filters)
+            jpeg = client.visualize(image_bytes, (fx, fy, cx, cy), **filters) if args.annotate else None
     else:
         from service.engine import load_engine
         from service.pipeline import LocalPredictor, parse_options
@@ -140,7 +146,9 @@ def run_predict(args: argparse.Namespace) -> int:
 
         engine = load_engine(args.model, ["CUDAExecutionProvider", "CPUExecutionProvider"])
         K = parse_intrinsics(fx, fy, cx, cy)
-        options = parse_options(args.score_threshold, args.max_detections, None, engine.metadata.class_names)
+        options = parse_options(
+            args.score_threshold, args.max_detections, None, engine.metadata.class_names, args.all_labels
+        )
         result = LocalPredictor(engine).predict(image_bytes, K, options)
         jpeg = (
             render_detections(

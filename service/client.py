@@ -43,6 +43,7 @@ def _form_fields(
     score_threshold: float | None,
     max_detections: int | None,
     classes: Sequence[str | int] | None,
+    all_labels: bool = False,
 ) -> dict[str, str]:
     values = list(intrinsics)
     if len(values) == 4 and all(isinstance(v, int | float) for v in values):
@@ -55,6 +56,8 @@ def _form_fields(
         fields["max_detections"] = str(int(max_detections))
     if classes is not None:
         fields["classes"] = json.dumps(list(classes))
+    if all_labels:
+        fields["all_labels"] = "true"
     return fields
 
 
@@ -88,10 +91,9 @@ class TinyPoseClient:
     def close(self) -> None:
         self._http.close()
 
-    def _post(self, route: str, image, intrinsics, score_threshold, max_detections, classes):  # noqa: ANN001, ANN202
+    def _post(self, route: str, image, intrinsics, **filters) -> httpx.Response:  # noqa: ANN001, ANN003
         files = {"image": ("image", _image_bytes(image), "application/octet-stream")}
-        data = _form_fields(intrinsics, score_threshold, max_detections, classes)
-        return _check(self._http.post(route, files=files, data=data))
+        return _check(self._http.post(route, files=files, data=_form_fields(intrinsics, **filters)))
 
     def predict(
         self,
@@ -100,9 +102,16 @@ class TinyPoseClient:
         score_threshold: float | None = None,
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
+        all_labels: bool = False,
     ) -> PredictResponse:
         """POST /predict; `intrinsics` is (fx, fy, cx, cy) or a 3x3 K in original-image pixels."""
-        response = self._post("/predict", image, intrinsics, score_threshold, max_detections, classes)
+        response = self._post(
+            "/predict", image, intrinsics,
+            score_threshold=score_threshold,
+            max_detections=max_detections,
+            classes=classes,
+            all_labels=all_labels,
+        )  # fmt: skip
         return PredictResponse.model_validate_json(response.content)
 
     def visualize(
@@ -112,11 +121,16 @@ class TinyPoseClient:
         score_threshold: float | None = None,
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
+        all_labels: bool = False,
     ) -> bytes:
         """POST /predict/visualize: the annotated frame as JPEG bytes."""
         return self._post(
-            "/predict/visualize", image, intrinsics, score_threshold, max_detections, classes
-        ).content
+            "/predict/visualize", image, intrinsics,
+            score_threshold=score_threshold,
+            max_detections=max_detections,
+            classes=classes,
+            all_labels=all_labels,
+        ).content  # fmt: skip
 
     def model_info(self) -> ModelInfo:
         return ModelInfo.model_validate_json(_check(self._http.get("/v1/model")).content)
@@ -143,10 +157,9 @@ class AsyncTinyPoseClient:
     async def aclose(self) -> None:
         await self._http.aclose()
 
-    async def _post(self, route: str, image, intrinsics, score_threshold, max_detections, classes):  # noqa: ANN001, ANN202
+    async def _post(self, route: str, image, intrinsics, **filters) -> httpx.Response:  # noqa: ANN001, ANN003
         files = {"image": ("image", _image_bytes(image), "application/octet-stream")}
-        data = _form_fields(intrinsics, score_threshold, max_detections, classes)
-        return _check(await self._http.post(route, files=files, data=data))
+        return _check(await self._http.post(route, files=files, data=_form_fields(intrinsics, **filters)))
 
     async def predict(
         self,
@@ -155,8 +168,15 @@ class AsyncTinyPoseClient:
         score_threshold: float | None = None,
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
+        all_labels: bool = False,
     ) -> PredictResponse:
-        response = await self._post("/predict", image, intrinsics, score_threshold, max_detections, classes)
+        response = await self._post(
+            "/predict", image, intrinsics,
+            score_threshold=score_threshold,
+            max_detections=max_detections,
+            classes=classes,
+            all_labels=all_labels,
+        )  # fmt: skip
         return PredictResponse.model_validate_json(response.content)
 
     async def visualize(
@@ -166,10 +186,15 @@ class AsyncTinyPoseClient:
         score_threshold: float | None = None,
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
+        all_labels: bool = False,
     ) -> bytes:
         response = await self._post(
-            "/predict/visualize", image, intrinsics, score_threshold, max_detections, classes
-        )
+            "/predict/visualize", image, intrinsics,
+            score_threshold=score_threshold,
+            max_detections=max_detections,
+            classes=classes,
+            all_labels=all_labels,
+        )  # fmt: skip
         return response.content
 
     async def model_info(self) -> ModelInfo:

@@ -27,10 +27,21 @@ class PredictOptions:
     score_threshold: float = DEFAULT_SCORE_THRESHOLD
     max_detections: int | None = None
     classes: frozenset[int] | None = None
+    # False: each detected object once, under its best class. True: every (query, class) pair of the
+    # network's top-k above the threshold, as DETR evaluation uses them (one object may then appear under
+    # several labels when the classifier is unsure).
+    all_labels: bool = False
+
+
+_TRUE_WORDS, _FALSE_WORDS = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
 
 def parse_options(
-    score_threshold: object, max_detections: object, classes: object, class_names: tuple[str, ...]
+    score_threshold: object,
+    max_detections: object,
+    classes: object,
+    class_names: tuple[str, ...],
+    all_labels: object = None,
 ) -> PredictOptions:
     """Validate the optional filters; a bad one is a 422 naming the field."""
     threshold = DEFAULT_SCORE_THRESHOLD
@@ -49,7 +60,23 @@ def parse_options(
             raise RequestError(422, "must be a positive integer", field="max_detections") from None
         if limit < 1:
             raise RequestError(422, "must be a positive integer", field="max_detections")
-    return PredictOptions(threshold, limit, _parse_classes(classes, class_names))
+    return PredictOptions(
+        threshold, limit, _parse_classes(classes, class_names), _parse_flag(all_labels, "all_labels")
+    )
+
+
+def _parse_flag(value: object, field: str) -> bool:
+    """A boolean option from JSON (true/false) or a form field ('true', '0', ...); absent is False."""
+    if value in (None, ""):
+        return False
+    if isinstance(value, bool):
+        return value
+    word = str(value).strip().lower()
+    if word in _TRUE_WORDS:
+        return True
+    if word in _FALSE_WORDS:
+        return False
+    raise RequestError(422, "must be true or false", field=field)
 
 
 def _parse_classes(classes: object, class_names: tuple[str, ...]) -> frozenset[int] | None:
@@ -105,6 +132,24 @@ def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
+def best_label_per_query(boxes: np.ndarray, translations: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """Mask (k,) of the entries that are their query's highest-scoring label.
+
+    The engine's top-k runs over (query, class) pairs and gathers each entry's box and pose from its query,
+    so the entries of one query carry bit-identical boxes and translations: that is the query's identity.
+    Applied before the score and class filters, so that a `classes` filter never turns an object's second
+    label into its answer.
+    """
+    best = np.zeros(scores.shape[0], dtype=bool)
+    seen: set[bytes] = set()
+    for i in np.argsort(-scores, kind="stable"):
+        identity = boxes[i].tobytes() + translations[i].tobytes()
+        if identity not in seen:
+            seen.add(identity)
+            best[i] = True
+    return best
+
+
 def build_detections(
     outputs: EngineOutputs,
     frame: PreparedFrame,
@@ -118,6 +163,8 @@ def build_detections(
     index, from the engine metadata) names each detection's BOP object when known."""
     scores, labels = outputs.scores[0], outputs.labels[0]
     keep = scores >= options.score_threshold
+    if not options.all_labels:
+        keep &= best_label_per_query(outputs.boxes[0], outputs.translations[0], scores)
     if options.classes is not None:
         keep &= np.isin(labels, list(options.classes))
     keep &= (labels >= 0) & (labels < len(class_names))

@@ -87,6 +87,11 @@ class PredictJSONRequest(BaseModel):
     score_threshold: float | None = Field(None, description="Keep detections with score >= this (0..1).")
     max_detections: int | None = Field(None, description="Keep at most this many detections.")
     classes: list[str | int] | None = Field(None, description="Keep only these class names or ids.")
+    all_labels: bool | None = Field(
+        None,
+        description="List an object under every class scoring above the threshold (DETR's top-k over "
+        "query x class pairs) instead of once, under its best class (the default).",
+    )
 
 
 class ErrorResponse(BaseModel):

@@ -109,6 +109,12 @@ def test_predict_filters_and_json_body_and_K(client: TestClient) -> None:
     ).json()
     via_params = _post(client).json()
     assert via_K["detections"] == via_json["detections"] == via_params["detections"]
+    # The graph's four entries are four queries, so asking for every label changes nothing (JSON or form).
+    all_json = client.post(
+        "/predict", json={"image_base64": base64.b64encode(_jpeg()).decode(), "K": K, "all_labels": True}
+    ).json()
+    all_form = _post(client, data={**INTRINSICS, "all_labels": "true"}).json()
+    assert all_json["detections"] == all_form["detections"] == via_params["detections"]
 
 
 def test_visualize_returns_a_jpeg_of_the_frame(client: TestClient) -> None:
@@ -159,6 +165,7 @@ def test_bad_images_are_4xx(client: TestClient, image: bytes, status: int, field
         ({**INTRINSICS, "score_threshold": "2"}, "score_threshold"),
         ({**INTRINSICS, "max_detections": "0"}, "max_detections"),
         ({**INTRINSICS, "classes": "banana"}, "classes"),
+        ({**INTRINSICS, "all_labels": "maybe"}, "all_labels"),
     ],
 )
 def test_bad_intrinsics_and_options_are_422_naming_the_field(
