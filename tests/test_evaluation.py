@@ -341,3 +341,60 @@ def test_reads_bop_toolkits_sample_result_file(tmp_path) -> None:
     assert (first.scene_id, first.im_id, first.obj_id, first.score) == (59, 1034, 18, 1.0)
     np.testing.assert_allclose(first.t_m, [-0.13480609130859375, 0.10062644958496094, 0.7923268432617188])
     assert parse_result_filename(csv_path).dataset == "ycbv"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Error budget: which head limits the accuracy
+
+
+def _rotation_about_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_error_budget_isolates_each_head(dataset) -> None:
+    from training.evaluation.error_budget import error_budget, format_error_budget
+
+    predictions = [
+        # depth 8 % too far along the true ray, and rotated 0.4 rad about the camera's z axis
+        Prediction(p.scene_id, p.im_id, p.obj_id, p.score, _rotation_about_z(0.4) @ p.R, p.t_m * 1.08)
+        for p in perfect_predictions(dataset)
+    ]
+    config = EvaluationConfig(bop=False)
+    result = evaluate_predictions(dataset.records, dataset.models, predictions, config)
+    budget = error_budget(dataset.records, dataset.models, result, config)
+    auc = budget.auc_adds_mean
+    assert auc["as predicted"] == pytest.approx(result.auc_adds.mean)
+    assert auc["true translation"] > auc["as predicted"] and auc["true rotation"] > auc["as predicted"]
+    # The centre is already on the true ray: its oracle changes nothing, the depth oracle equals the
+    # translation oracle, and with both translation and rotation true nothing is left.
+    assert auc["true centre"] == pytest.approx(auc["as predicted"])
+    assert auc["true depth"] == pytest.approx(auc["true translation"])
+    assert budget.median_relative_depth_error == pytest.approx(0.08)
+    assert budget.median_lateral_error_m == pytest.approx(0.0, abs=1e-12)
+    assert budget.misses == 0 and budget.instances == len(result.instances)
+    assert "true depth" in format_error_budget(budget)
+
+
+def test_error_budget_keeps_misses_as_misses(dataset) -> None:
+    from training.evaluation.error_budget import ORACLES, error_budget
+
+    predictions = perfect_predictions(dataset)
+    predictions.pop(0)
+    config = EvaluationConfig(bop=False)
+    result = evaluate_predictions(dataset.records, dataset.models, predictions, config)
+    budget = error_budget(dataset.records, dataset.models, result, config)
+    assert budget.misses == 1
+    assert list(budget.auc_adds_mean.values()) == [pytest.approx(result.auc_adds.mean)] * len(ORACLES)
+    assert result.auc_adds.mean < 100.0
+
+
+def test_eval_command_error_budget_flag(dataset, tmp_path: Path, capsys) -> None:
+    csv_path = write_results(tmp_path / "perfect_toy-test.csv", perfect_predictions(dataset))
+    out = tmp_path / "metrics.json"
+    argv = ["eval", "--results", str(csv_path), "--data", str(dataset.dataset.root), "--split", "test",
+            "--json", str(out), "--no-bop", "--error-budget"]  # fmt: skip
+    assert run_eval(argv) == 0
+    budget = json.loads(out.read_text())["error_budget"]
+    assert budget["auc_adds_mean"] == {name: pytest.approx(100.0) for name in budget["auc_adds_mean"]}
+    assert "true rotation" in capsys.readouterr().out

@@ -43,6 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--min-score", type=float, default=0.0, help="drop detections below this score")
     parser.add_argument("--device", default="cpu", help="torch device for --weights")
     parser.add_argument("--draw", type=int, default=8, help="images with drawn poses in the report")
+    parser.add_argument(
+        "--error-budget",
+        action="store_true",
+        help="also the ADD-S AUC with true depth, centre, translation or rotation swapped in: which head "
+        "limits the accuracy",
+    )
     parser.set_defaults(run=run)
 
 
@@ -83,6 +89,12 @@ def run(args: argparse.Namespace) -> int:
 
     names = object_names(data)
     print(report.terminal_table(result, names))
+    if args.error_budget:
+        from training.evaluation.error_budget import error_budget, error_budget_json, format_error_budget
+
+        budget = error_budget(data.records, data.models, result, config)
+        print(format_error_budget(budget))
+        summary["error_budget"] = error_budget_json(budget)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + "\n")

@@ -1,0 +1,134 @@
+"""Where the pose error comes from: the ADD-S AUC again, with one part of every assigned prediction replaced
+by the truth.
+
+The network answers t through two heads, the projected centre (u, v) and the depth t_z, and R through a
+third; a single AUC does not say which one to improve. Each oracle keeps the evaluation's assignment (which
+prediction answers which ground-truth instance) and swaps in the true value of one part:
+
+- `true depth`: t slid along its own viewing ray to the true t_z (a perfect depth head),
+- `true centre`: t moved onto the true viewing ray, keeping its t_z (a perfect centre head),
+- `true translation`: both, so only the rotation is predicted,
+- `true rotation`: R = R_gt, so only the translation is predicted.
+
+The AUC gained by an oracle is what perfecting that head would be worth on this split. A missed instance
+(no prediction of its object) stays a miss in every row, so `misses` bounds all of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from training.evaluation.evaluate import (
+    EvaluationConfig,
+    EvaluationResult,
+    _model_points_m,
+    _summarise,
+    adds_distance,
+)
+
+Pose = tuple[np.ndarray, np.ndarray]  # (R 3x3, t metres)
+Oracle = Callable[[Pose, Pose], Pose]  # (predicted, true) -> the pose to score
+
+
+def _true_depth(pred: Pose, gt: Pose) -> Pose:
+    R, t = pred
+    return R, t * (gt[1][2] / t[2])
+
+
+def _true_centre(pred: Pose, gt: Pose) -> Pose:
+    R, t = pred
+    return R, gt[1] * (t[2] / gt[1][2])
+
+
+ORACLES: dict[str, Oracle] = {
+    "as predicted": lambda pred, gt: pred,
+    "true depth": _true_depth,
+    "true centre": _true_centre,
+    "true translation": lambda pred, gt: (pred[0], gt[1]),
+    "true rotation": lambda pred, gt: (gt[0], pred[1]),
+}
+
+
+@dataclass(frozen=True)
+class ErrorBudget:
+    """ADD-S AUC (mean over objects, percent) per oracle, and the assigned predictions' error statistics."""
+
+    auc_adds_mean: dict[str, float]
+    instances: int
+    misses: int
+    median_depth_error_m: float  # |t_z - t_z,gt|
+    median_relative_depth_error: float  # |t_z / t_z,gt - 1|
+    median_lateral_error_m: float  # distance between the viewing rays at the true depth
+
+
+def error_budget(
+    records: Sequence[Any],
+    models: Mapping[int, Any],
+    result: EvaluationResult,
+    config: EvaluationConfig = EvaluationConfig(),
+) -> ErrorBudget:
+    """The oracles over `result`'s instances (from `evaluate_predictions` on the same records and models)."""
+    truth = {
+        (record.scene_id, record.im_id, gt.gt_id): (np.asarray(gt.R, float), np.asarray(gt.t_m, float))
+        for record in records
+        for gt in record.instances
+    }
+    points = {obj: _model_points_m(model, config) for obj, model in models.items()}
+    distances: dict[str, list[float]] = {name: [] for name in ORACLES}
+    depth, relative, lateral = [], [], []
+    for inst in result.instances:
+        pred = inst.prediction
+        if pred is None:
+            for values in distances.values():
+                values.append(float("inf"))
+            continue
+        gt = truth[(inst.scene_id, inst.im_id, inst.gt_id)]
+        predicted = (np.asarray(pred.R, float), np.asarray(pred.t_m, float))
+        for name, oracle in ORACLES.items():
+            R, t = oracle(predicted, gt)
+            distances[name].append(adds_distance(points[inst.obj_id], R, t, *gt))
+        depth.append(abs(predicted[1][2] - gt[1][2]))
+        relative.append(abs(predicted[1][2] / gt[1][2] - 1.0))
+        lateral.append(float(np.linalg.norm(_true_depth(predicted, gt)[1] - gt[1])))
+    cap = config.max_distance_m
+    auc = {}
+    for name, values in distances.items():
+        scored = [replace(inst, adds_m=d) for inst, d in zip(result.instances, values, strict=True)]
+        auc[name] = _summarise(scored, lambda s: s.adds_m, cap).mean
+    return ErrorBudget(
+        auc_adds_mean=auc,
+        instances=len(result.instances),
+        misses=sum(inst.prediction is None for inst in result.instances),
+        median_depth_error_m=_median(depth),
+        median_relative_depth_error=_median(relative),
+        median_lateral_error_m=_median(lateral),
+    )
+
+
+def _median(values: list[float]) -> float:
+    return float(np.median(values)) if values else float("nan")
+
+
+def error_budget_json(budget: ErrorBudget) -> dict[str, Any]:
+    return asdict(budget)
+
+
+def format_error_budget(budget: ErrorBudget) -> str:
+    """The terminal table of `tinypose eval --error-budget`."""
+    base = budget.auc_adds_mean["as predicted"]
+    lines = ["error budget          ADD-S AUC   gain", "-" * 38]
+    for name, auc in budget.auc_adds_mean.items():
+        gain = "" if name == "as predicted" else f"{auc - base:+7.2f}"
+        lines.append(f"{name:20s} {auc:10.2f} {gain}")
+    lines += [
+        "-" * 38,
+        f"instances {budget.instances}, misses {budget.misses}",
+        f"median |t_z error| {budget.median_depth_error_m * 1000:.1f} mm "
+        f"({budget.median_relative_depth_error:.1%} of t_z), "
+        f"median lateral error {budget.median_lateral_error_m * 1000:.1f} mm",
+    ]
+    return "\n".join(lines)
