@@ -6,12 +6,17 @@ Without --model it exports a random-init 640x512 engine with the real exporter. 
 on 127.0.0.1 and reports: /predict p50 at concurrency 1 on a 640x480 JPEG vs the raw engine's p50
 (target: at most +5 ms), /predict throughput at concurrency 4 vs the raw engine's back-to-back throughput
 (target: at least 90 %), and the server's resident memory after warm-up.
+
+The c=1 comparison runs in `--rounds` interleaved pairs (HTTP then raw, then raw then HTTP, ...) and reports
+the median of the per-round differences: on a shared VM the engine's own latency drifts between minutes by
+more than the overhead being measured, and adjacent slices see the same drift.
 """
 
 from __future__ import annotations
 
 import argparse
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -70,12 +75,27 @@ def start_server(model: Path, extra: list[str]) -> tuple[subprocess.Popen, str]:
     raise SystemExit("server not ready in 300 s")
 
 
+def interleaved_c1(url: str, model: Path, image: bytes, rounds: int, duration_s: float) -> list[tuple]:
+    """(http, raw) reports of `rounds` adjacent c=1 slices, alternating which of the two goes first."""
+    pairs = []
+    for index in range(rounds):
+        measured = {}
+        for kind in ("http", "raw") if index % 2 == 0 else ("raw", "http"):
+            if kind == "http":
+                measured[kind] = run_http(url, image, INTRINSICS, "concurrency", 1, 0, duration_s, None)
+            else:
+                measured[kind] = run_raw_engine(model, image, INTRINSICS, 1, duration_s, None)
+        pairs.append((measured["http"], measured["raw"]))
+    return pairs
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--model", type=Path)
     parser.add_argument("--height", type=int, default=512)
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--duration", type=float, default=15.0, help="seconds per measurement")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved c=1 HTTP/raw pairs")
     parser.add_argument(
         "--serve-args", default="", help="extra `tinypose serve` flags, e.g. '--batch-max-size 4'"
     )
@@ -86,20 +106,25 @@ def main() -> int:
         process, url = start_server(model, args.serve_args.split())
         try:
             rss = resident_mib(process.pid)
-            http1 = run_http(url, image, INTRINSICS, "concurrency", 1, 0, args.duration, None)
-            raw1 = run_raw_engine(model, image, INTRINSICS, 1, args.duration, None)
+            pairs = interleaved_c1(url, model, image, max(args.rounds, 1), args.duration)
             http4 = run_http(url, image, INTRINSICS, "concurrency", 4, 0, args.duration, None)
             raw4 = run_raw_engine(model, image, INTRINSICS, 4, args.duration, None)
             rss_after = resident_mib(process.pid)
         finally:
             process.terminate()
             process.wait(timeout=30)
-    for report in (raw1, http1, raw4, http4):
+    for http1, raw1 in pairs:
+        print_report(raw1)
+        print_report(http1)
+    for report in (raw4, http4):
         print_report(report)
-    best_raw = max(raw1.throughput_rps, raw4.throughput_rps)
+    differences = [http.p50_ms - raw.p50_ms for http, raw in pairs]
+    best_raw = max(raw4.throughput_rps, *(raw.throughput_rps for _, raw in pairs))
     engine = f"{model.name}" if args.model else f"random-init {args.height}x{args.width}"
     print(f"JPEG {len(image)} bytes 640x480, engine {engine}")
-    print(f"c=1 p50 overhead: {http1.p50_ms - raw1.p50_ms:+.2f} ms (target <= +5 ms)")
+    rounds = ", ".join(f"{raw.p50_ms:.1f} -> {http.p50_ms:.1f}" for http, raw in pairs)
+    print(f"c=1 p50 overhead: {statistics.median(differences):+.2f} ms, median of {len(pairs)} interleaved "
+          f"rounds (raw -> /predict p50 ms: {rounds}; target <= +5 ms)")  # fmt: skip
     print(f"c=4 throughput: {http4.throughput_rps / best_raw:.1%} of the raw engine's best "
           f"({best_raw:.2f} req/s; target >= 90 %)")  # fmt: skip
     print(f"server RSS after warm-up: {rss:.0f} MiB, after the load: {rss_after:.0f} MiB")
