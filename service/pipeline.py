@@ -140,13 +140,12 @@ def best_label_per_query(boxes: np.ndarray, translations: np.ndarray, scores: np
     Applied before the score and class filters, so that a `classes` filter never turns an object's second
     label into its answer.
     """
+    order = np.argsort(-scores, kind="stable")
+    rows = np.ascontiguousarray(np.concatenate([boxes, translations], axis=1)[order])
+    identities = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+    _, first = np.unique(identities, return_index=True)  # first = best-scoring entry of each query
     best = np.zeros(scores.shape[0], dtype=bool)
-    seen: set[bytes] = set()
-    for i in np.argsort(-scores, kind="stable"):
-        identity = boxes[i].tobytes() + translations[i].tobytes()
-        if identity not in seen:
-            seen.add(identity)
-            best[i] = True
+    best[order[first]] = True
     return best
 
 
