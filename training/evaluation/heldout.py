@@ -27,7 +27,7 @@ SAMPLE_SYNTH_ARGS: tuple[str, ...] = (
 )  # fmt: skip
 # The bundled model's goal on the sample frame: every visible object within this fraction of its diameter.
 SAMPLE_ADDS_DIAMETER_FRACTION = 0.1
-# A detection "counts" from this score on. The bundled model is young and its scores stay below 0.3 (see
+# A detection "counts" from this score on. The bundled model is young and its scores stay below 0.35 (see
 # model/weights/MODEL_CARD.md); raise this with the model, and re-pin metrics.json.
 DETECTION_SCORE_THRESHOLD = 0.2
 
