@@ -385,7 +385,7 @@ def test_error_budget_keeps_misses_as_misses(dataset) -> None:
     result = evaluate_predictions(dataset.records, dataset.models, predictions, config)
     budget = error_budget(dataset.records, dataset.models, result, config)
     assert budget.misses == 1
-    assert list(budget.auc_adds_mean.values()) == [pytest.approx(result.auc_adds.mean)] * len(ORACLES)
+    assert list(budget.auc_adds_mean.values()) == [pytest.approx(result.auc_adds.mean)] * (1 + len(ORACLES))
     assert result.auc_adds.mean < 100.0
 
 

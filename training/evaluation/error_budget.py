@@ -44,8 +44,8 @@ def _true_centre(pred: Pose, gt: Pose) -> Pose:
     return R, gt[1] * (t[2] / gt[1][2])
 
 
+# Rows after "as predicted", which is the evaluation's own ADD-S (`InstanceResult.adds_m`), not recomputed.
 ORACLES: dict[str, Oracle] = {
-    "as predicted": lambda pred, gt: pred,
     "true depth": _true_depth,
     "true centre": _true_centre,
     "true translation": lambda pred, gt: (pred[0], gt[1]),
@@ -57,7 +57,7 @@ ORACLES: dict[str, Oracle] = {
 class ErrorBudget:
     """ADD-S AUC (mean over objects, percent) per oracle, and the assigned predictions' error statistics."""
 
-    auc_adds_mean: dict[str, float]
+    auc_adds_mean: dict[str, float]  # "as predicted", then one row per ORACLES entry
     instances: int
     misses: int
     median_depth_error_m: float  # |t_z - t_z,gt|
@@ -95,7 +95,7 @@ def error_budget(
         relative.append(abs(predicted[1][2] / gt[1][2] - 1.0))
         lateral.append(float(np.linalg.norm(_true_depth(predicted, gt)[1] - gt[1])))
     cap = config.max_distance_m
-    auc = {}
+    auc = {"as predicted": result.auc_adds.mean}
     for name, values in distances.items():
         scored = [replace(inst, adds_m=d) for inst, d in zip(result.instances, values, strict=True)]
         auc[name] = _summarise(scored, lambda s: s.adds_m, cap).mean
