@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import httpx
@@ -77,15 +78,17 @@ def start_server(model: Path, extra: list[str]) -> tuple[subprocess.Popen, str]:
 
 def interleaved_c1(url: str, model: Path, image: bytes, rounds: int, duration_s: float) -> list[tuple]:
     """(http, raw) reports of `rounds` adjacent c=1 slices, alternating which of the two goes first."""
+    measure_http = partial(run_http, url, image, INTRINSICS, "concurrency", 1, 0, duration_s, None)
+    measure_raw = partial(run_raw_engine, model, image, INTRINSICS, 1, duration_s, None)
     pairs = []
     for index in range(rounds):
-        measured = {}
-        for kind in ("http", "raw") if index % 2 == 0 else ("raw", "http"):
-            if kind == "http":
-                measured[kind] = run_http(url, image, INTRINSICS, "concurrency", 1, 0, duration_s, None)
-            else:
-                measured[kind] = run_raw_engine(model, image, INTRINSICS, 1, duration_s, None)
-        pairs.append((measured["http"], measured["raw"]))
+        if index % 2 == 0:
+            http = measure_http()
+            raw = measure_raw()
+        else:
+            raw = measure_raw()
+            http = measure_http()
+        pairs.append((http, raw))
     return pairs
 
 
