@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from model.errors import ConfigError
-from training.config import OptimConfig, load_config
+from training.config import OptimConfig, load_config, resumed_config
 from training.loop import resize_batch
 from training.optim import build_optimizer, lr_factor, parameter_groups
 
@@ -111,6 +111,24 @@ def test_schedules():
     assert math.isclose(lr_factor(10, 110, cosine), 1.0)
     assert math.isclose(lr_factor(60, 110, cosine), 0.55)
     assert math.isclose(lr_factor(110, 110, cosine), 0.1)
+    dropped = OptimConfig(warmup_steps=10, lr_drop_step=50, lr_drop_factor=0.2)
+    assert [lr_factor(s, 100, dropped) for s in (4, 49, 50, 99)] == [0.5, 1.0, 0.2, 0.2]
+    with pytest.raises(ConfigError, match="lr_drop"):
+        load_config(None, ["optim.lr_drop_factor=0"])
+
+
+def test_resume_may_change_the_rate_and_length_but_not_the_run():
+    saved = load_config(None, ["epochs=4", "optim.lr=2e-4", "data.root=data/x"]).to_dict()
+    same, changed = resumed_config(saved, ["epochs=4", "data.root=data/x", "name=run"])
+    assert changed == [] and same.to_dict() == saved
+    longer, changed = resumed_config(saved, ["epochs=6", "optim.lr_drop_step=300", "ema.decay=0.999"])
+    assert changed == ["ema.decay", "epochs", "optim.lr_drop_step"]
+    assert (longer.epochs, longer.optim.lr_drop_step, longer.optim.lr) == (6, 300, 2e-4)
+    for override in ("optim.lr=1e-3", "model.input_height=320", "batch_size=8"):
+        with pytest.raises(ConfigError, match=f"cannot change {override.split('=')[0]} "):
+            resumed_config(saved, [override])
+    with pytest.raises(ConfigError, match="optim.typo"):
+        resumed_config(saved, ["optim.typo=1"])
 
 
 def test_resize_batch_keeps_the_targets_consistent():
@@ -153,12 +171,15 @@ def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
     process.wait()
     killed_at = torch.load(last, weights_only=True)["train_state"]
     assert 4 <= killed_at["step"] < 9, "the run finished before it could be killed"
-    subprocess.run([sys.executable, str(script), *args, "--resume"], env=_env(), check=True, timeout=600)
+    # Resume with the same command line plus a learning-rate drop from step 7 (the last epoch).
+    resume_args = [*args[:-2], "optim.lr_drop_step=7", *args[-2:], "--resume"]
+    subprocess.run([sys.executable, str(script), *resume_args], env=_env(), check=True, timeout=600)
     final = torch.load(last, weights_only=True)
     assert final["train_state"]["step"] == 9 and final["train_state"]["epoch"] == 3
+    assert final["train_config"]["optim"]["lr_drop_step"] == 7
     rows = _rows(runs / "resumed")
     assert [int(r["step"]) for r in rows] == [3, 6, 9]
-    cosine = OptimConfig(lr=1e-3, schedule="cosine", warmup_steps=2)
+    cosine = OptimConfig(lr=1e-3, schedule="cosine", warmup_steps=2, lr_drop_step=7)
     for row in rows:
         assert math.isclose(float(row["lr"]), 1e-3 * lr_factor(int(row["step"]) - 1, 9, cosine), rel_tol=1e-6)
     # The optimiser state went on counting too: Adam's step equals the run's step count.

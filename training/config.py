@@ -9,6 +9,7 @@ YAML and then converted to the field's type. The `model` section is a `ModelConf
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import types
 import typing
@@ -66,6 +67,10 @@ class OptimConfig:
     schedule: str = "constant"
     warmup_steps: int = 0
     min_lr_ratio: float = 0.01  # cosine floor, as a fraction of each group's lr
+    # DETR's lr_drop, counted in optimiser steps: from this step on every group's lr is multiplied by
+    # lr_drop_factor (0: never). Settable on `--resume`, so a constant-rate run can be finished with a drop.
+    lr_drop_step: int = 0
+    lr_drop_factor: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,8 @@ class TrainConfig:
             raise ConfigError(f"init.path is required for init.kind={self.init.kind}")
         if self.optim.schedule not in SCHEDULES:
             raise ConfigError(f"optim.schedule: {self.optim.schedule!r} is not one of {', '.join(SCHEDULES)}")
+        if self.optim.lr_drop_step < 0 or not 0 < self.optim.lr_drop_factor <= 1:
+            raise ConfigError("optim.lr_drop_step must be >= 0 and optim.lr_drop_factor in (0, 1]")
         for name in ("epochs", "batch_size", "accumulate", "val_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1")
@@ -139,6 +146,50 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
     for override in overrides:
         apply_override(data, override)
     return config_from_dict(data)
+
+
+# What `--resume` may change: how long and at what rate the run goes on, where it lives, how it logs.
+# Anything else (the model, the data, the losses, the batch) would make the resumed run another run.
+RESUMABLE_KEYS = frozenset(
+    {
+        "name", "runs_dir", "device", "epochs", "val_every", "checkpoint_every_steps", "log_every",
+        "data.root", "data.workers", "optim.lr_drop_step", "optim.lr_drop_factor", "ema.decay", "ema.tau",
+    }
+)  # fmt: skip
+
+
+def resumed_config(
+    saved: dict[str, Any], overrides: list[str] | tuple[str, ...]
+) -> tuple[TrainConfig, list[str]]:
+    """The saved run's config with `overrides` applied; returns it and the dotted keys that changed.
+
+    Overrides that restate a saved value are accepted (so the original command line plus `--resume`
+    works); changing a key outside `RESUMABLE_KEYS` raises `ConfigError` naming it.
+    """
+    before = config_from_dict(saved)
+    data = copy.deepcopy(saved)
+    for override in overrides:
+        apply_override(data, override)
+    after = config_from_dict(data)
+    old_values = _flatten(before.to_dict())
+    changed = sorted(key for key, value in _flatten(after.to_dict()).items() if old_values.get(key) != value)
+    frozen = [key for key in changed if key not in RESUMABLE_KEYS]
+    if frozen:
+        raise ConfigError(
+            f"--resume cannot change {', '.join(frozen)} (start a new run with init.kind=checkpoint "
+            f"instead); it may change {', '.join(sorted(RESUMABLE_KEYS))}"
+        )
+    return after, changed
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
 
 
 def apply_override(data: dict[str, Any], override: str) -> None:

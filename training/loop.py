@@ -33,7 +33,7 @@ from model.checkpoint import checkpoint_dict, read_checkpoint
 from model.errors import CheckpointError, ConfigError
 from model.postprocess import postprocess
 from model.tinydetr_pose import build_model
-from training.config import TrainConfig, config_from_dict
+from training.config import TrainConfig, resumed_config
 from training.ema import ModelEMA
 from training.losses import SetCriterion
 from training.matcher import HungarianMatcher
@@ -274,17 +274,21 @@ class TrainState:
 
 
 class Trainer:
-    def __init__(self, config: TrainConfig, resume: bool = False) -> None:
+    def __init__(
+        self, config: TrainConfig, resume: bool = False, resume_overrides: tuple[str, ...] = ()
+    ) -> None:
+        """`resume`: continue `runs_dir/name` under its saved config, changed only by `resume_overrides`."""
         self.run_dir = Path(config.runs_dir) / config.name
         last = self.run_dir / "last.pt"
         resume_data = None
+        resume_changes: list[str] = []
         if resume:
             if not last.is_file():
                 raise CheckpointError(last, "nothing to resume (no last.pt)")
             resume_data = torch.load(last, map_location="cpu", weights_only=True)
             if "train_config" not in resume_data:
                 raise CheckpointError(last, "not a training checkpoint (no train_config)")
-            config = config_from_dict(resume_data["train_config"])
+            config, resume_changes = resumed_config(resume_data["train_config"], resume_overrides)
         elif last.exists():
             raise ConfigError(f"{self.run_dir} already holds a run; pass --resume or another --name")
         self.config = config
@@ -299,7 +303,11 @@ class Trainer:
         self.bundle = build_data(config)
 
         model = build_model(config.model).to(self.device)
-        self.init_report = "resumed" if resume_data else initialise_weights(model, config)
+        self.init_report = (
+            ("resumed" + (f", changed {', '.join(resume_changes)}" if resume_changes else ""))
+            if resume_data
+            else initialise_weights(model, config)
+        )
         if self.dist.enabled and config.sync_bn and self.device.type == "cuda":
             model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
         self.model = model
@@ -398,6 +406,7 @@ class Trainer:
                     "best_metric": self.state.best_metric,
                     "history": self.state.history,
                     "total_steps": self.total_steps,
+                    "steps_per_epoch": self.steps_per_epoch,
                 },
                 "train_config": self.config.to_dict(),
             }
@@ -411,10 +420,14 @@ class Trainer:
         if self.ema and data.get("ema"):
             self.ema.load_state_dict(data["ema"])
         saved = data["train_state"]
-        if saved["total_steps"] != self.total_steps:
+        # Per epoch, not in total: `epochs` may change on resume, the data may not.
+        saved_epochs = data["train_config"]["epochs"]
+        saved_per_epoch = saved.get("steps_per_epoch") or saved["total_steps"] // saved_epochs
+        if saved_per_epoch != self.steps_per_epoch:
             raise CheckpointError(
                 self.run_dir / "last.pt",
-                f"the data changed: the run had {saved['total_steps']} steps, now {self.total_steps}",
+                f"the data changed: the run had {saved_per_epoch} steps per epoch, "
+                f"now {self.steps_per_epoch}",
             )
         self.state = TrainState(
             epoch=saved["epoch"],
@@ -588,9 +601,9 @@ def plot_results(run_dir: Path, history: list[dict[str, Any]], columns: list[str
     plt.close(fig)
 
 
-def train(config: TrainConfig, resume: bool = False) -> Path:
+def train(config: TrainConfig, resume: bool = False, resume_overrides: tuple[str, ...] = ()) -> Path:
     """Train (or resume) a run; returns its folder."""
-    return Trainer(config, resume=resume).fit()
+    return Trainer(config, resume=resume, resume_overrides=resume_overrides).fit()
 
 
 def ema_checkpoint(last_pt: str | Path, output: str | Path) -> Path:

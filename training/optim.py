@@ -80,13 +80,14 @@ def build_optimizer(model: torch.nn.Module, config: OptimConfig, encoder_depth: 
 
 def lr_factor(step: int, total_steps: int, config: OptimConfig) -> float:
     """Multiplier of every group's base lr at optimiser step `step` (0-based)."""
+    drop = config.lr_drop_factor if 0 < config.lr_drop_step <= step else 1.0
     if config.warmup_steps > 0 and step < config.warmup_steps:
-        return (step + 1) / config.warmup_steps
+        return drop * (step + 1) / config.warmup_steps
     if config.schedule == "constant":
-        return 1.0
+        return drop
     span = max(1, total_steps - config.warmup_steps)
     progress = min(1.0, (step - config.warmup_steps) / span)
-    return config.min_lr_ratio + (1 - config.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+    return drop * (config.min_lr_ratio + (1 - config.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
 def set_lr(optimizer: torch.optim.Optimizer, factor: float) -> None:

@@ -16,7 +16,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "overrides", nargs="*", metavar="key=value", help="config overrides, e.g. optim.lr=2e-4"
     )
     parser.add_argument("--name", help="run name: the folder runs/NAME (overrides the config's name)")
-    parser.add_argument("--resume", action="store_true", help="continue runs/NAME from its last.pt")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue runs/NAME from its last.pt under its saved config; overrides may change only how long "
+        "and at what rate it goes on (epochs, optim.lr_drop_step, optim.lr_drop_factor, ema.*, logging)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -26,6 +31,6 @@ def run(args: argparse.Namespace) -> int:
 
     overrides = list(args.overrides) + ([f"name={args.name}"] if args.name else [])
     config = load_config(args.config, overrides)
-    run_dir = train(config, resume=args.resume)
+    run_dir = train(config, resume=args.resume, resume_overrides=tuple(overrides))
     print(f"tinypose train: done, {run_dir}")
     return 0
