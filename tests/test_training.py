@@ -117,6 +117,18 @@ def test_schedules():
         load_config(None, ["optim.lr_drop_factor=0"])
 
 
+def test_overrides_may_stand_before_and_after_options(capsys):
+    import tinypose
+
+    args = tinypose.parse(["train", "--config", "c.yaml", "a=1", "--name", "n", "b.c=2", "--resume", "d=x"])
+    assert args.overrides == ["a=1", "b.c=2", "d=x"] and args.name == "n" and args.resume
+    with pytest.raises(SystemExit) as exit_info:
+        tinypose.parse(["train", "a=1", "--name", "n", "stray"])
+    assert exit_info.value.code == 2 and "unrecognized arguments: stray" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        tinypose.parse(["info", "a=1"])  # a command without overrides keeps argparse's check
+
+
 def test_resume_may_change_the_rate_and_length_but_not_the_run():
     saved = load_config(None, ["epochs=4", "optim.lr=2e-4", "data.root=data/x"]).to_dict()
     same, changed = resumed_config(saved, ["epochs=4", "data.root=data/x", "name=run"])
