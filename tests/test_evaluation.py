@@ -371,9 +371,29 @@ def test_error_budget_isolates_each_head(dataset) -> None:
     assert auc["true centre"] == pytest.approx(auc["as predicted"])
     assert auc["true depth"] == pytest.approx(auc["true translation"])
     assert budget.median_relative_depth_error == pytest.approx(0.08)
+    assert budget.depth_bias == pytest.approx(0.08) and budget.depth_slope == pytest.approx(1.0)
     assert budget.median_lateral_error_m == pytest.approx(0.0, abs=1e-12)
     assert budget.misses == 0 and budget.instances == len(result.instances)
     assert "true depth" in format_error_budget(budget)
+
+
+def test_error_budget_measures_depth_regressing_to_the_mean(dataset) -> None:
+    from training.evaluation.error_budget import error_budget
+
+    perfect = perfect_predictions(dataset)
+    typical = float(np.exp(np.mean([np.log(p.t_m[2]) for p in perfect])))
+    # Each depth halfway (in log) between the truth and one typical depth: near objects too far, far ones
+    # too near, no bias at the typical depth; the slope of log t_z on the true log t_z is then 0.5.
+    predictions = [
+        Prediction(p.scene_id, p.im_id, p.obj_id, p.score, p.R, p.t_m * np.sqrt(typical / p.t_m[2]))
+        for p in perfect
+    ]
+    assert len({round(float(p.t_m[2]), 6) for p in perfect}) > 1, "the fixture needs several depths"
+    config = EvaluationConfig(bop=False)
+    result = evaluate_predictions(dataset.records, dataset.models, predictions, config)
+    budget = error_budget(dataset.records, dataset.models, result, config)
+    assert budget.depth_slope == pytest.approx(0.5)
+    assert budget.median_lateral_error_m == pytest.approx(0.0, abs=1e-12)
 
 
 def test_error_budget_keeps_misses_as_misses(dataset) -> None:

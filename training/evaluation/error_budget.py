@@ -63,6 +63,11 @@ class ErrorBudget:
     median_depth_error_m: float  # |t_z - t_z,gt|
     median_relative_depth_error: float  # |t_z / t_z,gt - 1|
     median_lateral_error_m: float  # distance between the viewing rays at the true depth
+    # How the depth errs, not only how much: the signed median of t_z / t_z,gt - 1 (a calibration or scale
+    # bug shows here), and the least-squares slope of log t_z against log t_z,gt (1: the head follows the
+    # true depth; towards 0: it answers the dataset's typical depth whatever the object's apparent size).
+    depth_bias: float
+    depth_slope: float
 
 
 def error_budget(
@@ -79,7 +84,7 @@ def error_budget(
     }
     points = {obj: _model_points_m(model, config) for obj, model in models.items()}
     distances: dict[str, list[float]] = {name: [] for name in ORACLES}
-    depth, relative, lateral = [], [], []
+    depth, relative, lateral, log_depth_pairs = [], [], [], []
     for inst in result.instances:
         pred = inst.prediction
         if pred is None:
@@ -92,7 +97,8 @@ def error_budget(
             R, t = oracle(predicted, gt)
             distances[name].append(adds_distance(points[inst.obj_id], R, t, *gt))
         depth.append(abs(predicted[1][2] - gt[1][2]))
-        relative.append(abs(predicted[1][2] / gt[1][2] - 1.0))
+        relative.append(predicted[1][2] / gt[1][2] - 1.0)
+        log_depth_pairs.append((np.log(gt[1][2]), np.log(max(predicted[1][2], 1e-6))))
         lateral.append(float(np.linalg.norm(_true_depth(predicted, gt)[1] - gt[1])))
     cap = config.max_distance_m
     auc = {"as predicted": result.auc_adds.mean}
@@ -104,9 +110,20 @@ def error_budget(
         instances=len(result.instances),
         misses=sum(inst.prediction is None for inst in result.instances),
         median_depth_error_m=_median(depth),
-        median_relative_depth_error=_median(relative),
+        median_relative_depth_error=_median([abs(r) for r in relative]),
         median_lateral_error_m=_median(lateral),
+        depth_bias=_median(relative),
+        depth_slope=_slope(log_depth_pairs),
     )
+
+
+def _slope(pairs: list[tuple[float, float]]) -> float:
+    """Least-squares slope of y on x; nan when x does not vary."""
+    if len(pairs) < 2:
+        return float("nan")
+    x, y = np.asarray(pairs).T
+    spread = float(np.sum((x - x.mean()) ** 2))
+    return float(np.sum((x - x.mean()) * (y - y.mean())) / spread) if spread > 1e-12 else float("nan")
 
 
 def _median(values: list[float]) -> float:
@@ -130,5 +147,7 @@ def format_error_budget(budget: ErrorBudget) -> str:
         f"median |t_z error| {budget.median_depth_error_m * 1000:.1f} mm "
         f"({budget.median_relative_depth_error:.1%} of t_z), "
         f"median lateral error {budget.median_lateral_error_m * 1000:.1f} mm",
+        f"depth bias (median t_z / t_z,gt - 1) {budget.depth_bias:+.1%}, "
+        f"slope of log t_z on log t_z,gt {budget.depth_slope:.2f} (1 = follows the true depth)",
     ]
     return "\n".join(lines)
