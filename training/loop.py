@@ -406,7 +406,6 @@ class Trainer:
                     "best_metric": self.state.best_metric,
                     "history": self.state.history,
                     "total_steps": self.total_steps,
-                    "steps_per_epoch": self.steps_per_epoch,
                 },
                 "train_config": self.config.to_dict(),
             }
@@ -421,8 +420,7 @@ class Trainer:
             self.ema.load_state_dict(data["ema"])
         saved = data["train_state"]
         # Per epoch, not in total: `epochs` may change on resume, the data may not.
-        saved_epochs = data["train_config"]["epochs"]
-        saved_per_epoch = saved.get("steps_per_epoch") or saved["total_steps"] // saved_epochs
+        saved_per_epoch = saved["total_steps"] // data["train_config"]["epochs"]
         if saved_per_epoch != self.steps_per_epoch:
             raise CheckpointError(
                 self.run_dir / "last.pt",
