@@ -63,6 +63,12 @@ class PoseHeadConfig:
     # Predict the rotation relative to the viewing ray through the projected centre (allocentric), which is
     # what the image appearance determines; decoding turns it into the camera-frame (egocentric) rotation.
     allocentric: bool = True
+    # Box-relative depth: the depth head predicts the log of the object's size S (metres) across its predicted
+    # box of b pixels, and log canonical depth = log S + log canonical_focal - log b (pinhole: t_z = f S / b).
+    # Apparent size then enters depth exactly instead of being re-estimated from features, so the head's
+    # task becomes the object's size at this view (class, orientation, occlusion). False: the paper's
+    # direct regression of log depth. The box is detached: depth errors do not move the box.
+    depth_from_box: bool = False
 
 
 @dataclass(frozen=True)

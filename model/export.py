@@ -12,7 +12,8 @@ Graph contract (docs/architecture.md)
   makes them orthonormal and the third column is their cross product. With the default allocentric head the
   graph then applies R = R_ray(t) @ R_allo, R_ray the smallest rotation taking the optical axis onto t.
 * t = t_z K^-1 (u, v, 1), with (u, v) the predicted projected centre in input pixels and
-  t_z = exp(log_depth) * sqrt(fx fy) / canonical_focal (canonical_focal in `tinypose.config`).
+  t_z = exp(log_depth) * sqrt(fx fy) / canonical_focal (canonical_focal in `tinypose.config`); with
+  `pose.depth_from_box` the graph forms log_depth from the head's log size and the predicted box.
 
 TensorRT compatibility: the graph uses only ops that TensorRT 8.5 parses (checked by `unsupported_ops`):
 LayerNorm is written out as ReduceMean/Sub/Pow/Sqrt/Div (ONNX LayerNormalization needs TensorRT >= 8.6;

@@ -10,6 +10,8 @@ orthonormal basis b1, b2 and b3 = b1 x b2 gives R = [b1 | b2 | b3].
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 
@@ -48,6 +50,24 @@ def rotation_to_ray(direction: torch.Tensor) -> torch.Tensor:
 def focal_length(K: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) -> (...): sqrt(fx * fy), the focal length of depth normalisation."""
     return torch.sqrt(K[..., 0, 0] * K[..., 1, 1])
+
+
+MIN_BOX_PIXELS = 0.5  # a box narrower than half a pixel is clamped, so that log b stays finite
+
+
+def log_depth_from_box(
+    log_size: torch.Tensor, boxes: torch.Tensor, input_hw: tuple[int, int], canonical_focal: float
+) -> torch.Tensor:
+    """Box-relative depth: log canonical depth = log S + log canonical_focal - log b.
+
+    An object S metres across whose box spans b pixels lies at t_z = f S / b (pinhole), so its canonical
+    depth t_z * canonical_focal / f is canonical_focal * S / b, whatever the camera. b is the geometric mean
+    of the box's width and height in input pixels; boxes are (..., 4) cxcywh normalised to the input, and
+    log_size is (...) log metres.
+    """
+    width = (boxes[..., 2] * float(input_hw[1])).clamp_min(MIN_BOX_PIXELS)
+    height = (boxes[..., 3] * float(input_hw[0])).clamp_min(MIN_BOX_PIXELS)
+    return log_size + math.log(canonical_focal) - 0.5 * (torch.log(width) + torch.log(height))
 
 
 def backproject(uv: torch.Tensor, depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:

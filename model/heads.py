@@ -7,7 +7,8 @@ gives the head a target of order 1 at every object size, and its zero-initialise
 box centre (the same reasoning as LW-DETR's box re-parametrisation).
 
 Rotation: 6 numbers = the first two columns of R (r11, r21, r31, r12, r22, r32), orthonormalised by
-Gram-Schmidt (`model.geometry.rot6d_to_matrix`). Depth: the log of the canonical depth (model/camera.py).
+Gram-Schmidt (`model.geometry.rot6d_to_matrix`). Depth: the log of the canonical depth (model/camera.py),
+regressed directly or, with `pose.depth_from_box`, through the object's size across its predicted box.
 """
 
 from __future__ import annotations
@@ -117,6 +118,9 @@ def reparam_boxes(delta: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
     )
 
 
+INITIAL_LOG_BOX_SIZE = math.log(0.13)
+
+
 class PoseHeads(nn.Module):
     """Rotation (6D), projected centre (2, box-relative) and log canonical depth (1) for each query."""
 
@@ -127,16 +131,23 @@ class PoseHeads(nn.Module):
         self.rotation_embed = MLP(hidden, hidden, 6, layers)
         self.center_embed = MLP(hidden, hidden, 2, layers)
         self.depth_embed = MLP(hidden, hidden, 1, layers)
-        # Start at the identity rotation (relative to the viewing ray), the box centre, canonical depth 1 m.
+        # Start at the identity rotation (relative to the viewing ray), the box centre, and canonical depth
+        # 1 m or, box-relative, an object 13 cm across its box (the median of YCB-V objects' visible boxes).
         for head in (self.rotation_embed, self.center_embed, self.depth_embed):
             head.zero_last_layer()
         with torch.no_grad():
             self.rotation_embed.layers[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0, 1.0, 0.0]))
+            if config.pose.depth_from_box:
+                self.depth_embed.layers[-1].bias.fill_(INITIAL_LOG_BOX_SIZE)
 
     def forward(
         self, hs: torch.Tensor, reference: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """hs (..., Q, C), reference boxes (..., Q, 4) -> rot6d (..., Q, 6), centre (..., Q, 2), log depth."""
+        """hs (..., Q, C), references (..., Q, 4) -> rot6d (..., Q, 6), centre (..., Q, 2), depth (..., Q).
+
+        The depth output is the log canonical depth, or with `pose.depth_from_box` the log size that
+        `model.geometry.log_depth_from_box` turns into it.
+        """
         rot6d = matched_rows_head(self.rotation_embed, hs)
         centers = reference[..., :2] + matched_rows_head(self.center_embed, hs) * reference[..., 2:]
         log_depth = matched_rows_head(self.depth_embed, hs).squeeze(-1)

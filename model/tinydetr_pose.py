@@ -81,7 +81,14 @@ class TinyDETRPose(nn.Module):
     def _predict(
         self, hs: torch.Tensor, references: torch.Tensor, intrinsics: torch.Tensor, input_hw: tuple[int, int]
     ) -> dict[str, torch.Tensor]:
-        rot6d, centers, log_depth = self.pose_heads(hs, references)
+        rot6d, centers, depth_output = self.pose_heads(hs, references)
+        boxes = reparam_boxes(matched_rows_head(self.bbox_embed, hs), references)
+        pose_config = self.config.pose
+        log_depth = (
+            geometry.log_depth_from_box(depth_output, boxes.detach(), input_hw, pose_config.canonical_focal)
+            if pose_config.depth_from_box
+            else depth_output
+        )
         rotations, translations = geometry.decode_pose(
             rot6d,
             centers,
@@ -93,7 +100,7 @@ class TinyDETRPose(nn.Module):
         )
         return {
             "pred_logits": self.class_embed(hs),
-            "pred_boxes": reparam_boxes(matched_rows_head(self.bbox_embed, hs), references),
+            "pred_boxes": boxes,
             "pred_rot6d": rot6d,
             "pred_rotations": rotations,
             "pred_centers": centers,

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 import torch
 
 from model import camera, geometry
-from model.config import tiny
+from model.config import PoseHeadConfig, tiny
 from model.export import default_intrinsics
 from model.flops import count_parameters
 from model.tinydetr_pose import build_model
@@ -130,6 +131,36 @@ def test_eval_forward_any_multiple_of_64(height, width):
     eye = torch.eye(3, dtype=torch.float64).expand_as(R)
     assert torch.allclose(R @ R.transpose(-1, -2), eye, atol=1e-5)
     assert torch.allclose(torch.linalg.det(R), torch.ones(2, 100, dtype=torch.float64), atol=1e-5)
+
+
+def test_box_relative_depth_is_the_pinhole_size_over_the_box():
+    # an object 0.2 m across spanning sqrt(80 * 125) = 100 px under f = 500 px lies at 500 * 0.2 / 100 = 1 m
+    boxes = torch.tensor([[0.5, 0.5, 80 / 320, 125 / 256]])
+    log_depth = geometry.log_depth_from_box(torch.tensor([math.log(0.2)]), boxes, (256, 320), 1000.0)
+    K = torch.tensor([[[500.0, 0.0, 160.0], [0.0, 500.0, 128.0], [0.0, 0.0, 1.0]]])
+    t_z = log_depth.exp() * geometry.focal_length(K) / 1000.0
+    assert torch.allclose(t_z, torch.tensor([1.0]), rtol=1e-6)
+    # a degenerate box stays finite
+    assert torch.isfinite(
+        geometry.log_depth_from_box(torch.zeros(1), torch.zeros(1, 4), (256, 320), 1e3)
+    ).all()
+
+
+def test_box_relative_depth_reads_the_predicted_box_and_does_not_train_it():
+    torch.manual_seed(0)
+    model = build_model(tiny(group_detr=1, pose=PoseHeadConfig(depth_from_box=True))).train()
+    height, width = 192, 256
+    images, intrinsics = make_inputs(2, height, width)
+    outputs = model(images, intrinsics)
+    boxes = outputs["pred_boxes"].detach().double()
+    box_pixels = torch.sqrt(boxes[..., 2] * width * boxes[..., 3] * height)
+    # the fresh head predicts 13 cm across every box: t_z = f * 0.13 / b
+    expected = geometry.focal_length(intrinsics.double())[:, None] * 0.13 / box_pixels
+    assert torch.allclose(outputs["pred_translations"][..., 2].double(), expected, rtol=1e-4)
+    outputs["pred_log_depth"].sum().backward()
+    assert model.pose_heads.depth_embed.layers[-1].bias.grad.abs().sum() > 0
+    box_grad = model.bbox_embed.layers[-1].weight.grad
+    assert box_grad is None or torch.count_nonzero(box_grad) == 0  # depth errors never move the box
 
 
 def test_allocentric_rotation_is_made_egocentric():

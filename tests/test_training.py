@@ -16,9 +16,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from model.checkpoint import save_checkpoint
+from model.config import PoseHeadConfig, tiny
 from model.errors import ConfigError
+from model.tinydetr_pose import build_model
 from training.config import OptimConfig, load_config, resumed_config
-from training.loop import resize_batch
+from training.loop import initialise_weights, resize_batch
 from training.optim import build_optimizer, lr_factor, parameter_groups
 
 REPO = Path(__file__).resolve().parents[1]
@@ -141,6 +144,37 @@ def test_resume_may_change_the_rate_and_length_but_not_the_run():
             resumed_config(saved, [override])
     with pytest.raises(ConfigError, match="optim.typo"):
         resumed_config(saved, ["optim.typo=1"])
+
+
+def test_fine_tuning_across_depth_parametrisations_restarts_the_depth_output_only(tmp_path):
+    torch.manual_seed(0)
+    direct = build_model(tiny(group_detr=1))
+    with torch.no_grad():
+        for parameter in direct.parameters():
+            parameter.add_(0.01)  # distinguishable from a fresh initialisation
+    path = save_checkpoint(tmp_path / "direct.pt", direct, direct.config)
+    fresh = build_model(tiny(group_detr=1, pose=PoseHeadConfig(depth_from_box=True)))
+    fresh_state = {k: v.clone() for k, v in fresh.state_dict().items()}
+    config = load_config(
+        None, ["init.kind=checkpoint", f"init.path={path}", "model.pose.depth_from_box=true"]
+    )
+    report = initialise_weights(fresh, config)
+    assert (
+        "kept fresh: pose_heads.depth_embed.layers.1.bias, pose_heads.depth_embed.layers.1.weight" in report
+    )
+    loaded, source = fresh.state_dict(), direct.state_dict()
+    for key in loaded:
+        expected = fresh_state[key] if key.startswith("pose_heads.depth_embed.layers.1.") else source[key]
+        assert torch.equal(loaded[key], expected), key
+    # the same parametrisation loads everything
+    same = build_model(tiny(group_detr=1))
+    assert "kept fresh" not in initialise_weights(
+        same, load_config(None, ["init.kind=checkpoint", f"init.path={path}"])
+    )
+    assert torch.equal(
+        same.state_dict()["pose_heads.depth_embed.layers.1.bias"],
+        source["pose_heads.depth_embed.layers.1.bias"],
+    )
 
 
 def test_resize_batch_keeps_the_targets_consistent():

@@ -30,6 +30,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 
 from model.checkpoint import checkpoint_dict, read_checkpoint
+from model.config import ModelConfig
 from model.errors import CheckpointError, ConfigError
 from model.postprocess import postprocess
 from model.tinydetr_pose import build_model
@@ -247,9 +248,31 @@ def initialise_weights(model: torch.nn.Module, config: TrainConfig) -> str:
         return import_checkpoint(init.path, model).summary()
     checkpoint = read_checkpoint(init.path)
     target = model.state_dict()
-    usable = {k: v for k, v in checkpoint.state_dict.items() if k in target and v.shape == target[k].shape}
+    reinitialised = reinterpreted_keys(checkpoint.config, model.config, target)
+    usable = {
+        k: v
+        for k, v in checkpoint.state_dict.items()
+        if k in target and v.shape == target[k].shape and k not in reinitialised
+    }
     model.load_state_dict(usable, strict=False)
-    return f"fine-tuning from {init.path}: loaded {len(usable)} of {len(target)} tensors"
+    report = f"fine-tuning from {init.path}: loaded {len(usable)} of {len(target)} tensors"
+    if reinitialised:
+        report += f" (kept fresh: {', '.join(sorted(reinitialised))}: the depth parametrisation changed)"
+    return report
+
+
+def reinterpreted_keys(source: ModelConfig, target: ModelConfig, state_dict: dict) -> set[str]:
+    """Tensors of the source whose output means something else in the target, so they are not loaded.
+
+    Switching `pose.depth_from_box` changes what the depth head's last layer predicts (log depth or log
+    size): its weights would be wrong by the log of the box size, so that layer starts afresh while the
+    rest of the depth head (its features) is kept.
+    """
+    if source.pose.depth_from_box == target.pose.depth_from_box:
+        return set()
+    prefix = "pose_heads.depth_embed.layers."
+    last = max(int(k[len(prefix) :].split(".")[0]) for k in state_dict if k.startswith(prefix))
+    return {k for k in state_dict if k.startswith(f"{prefix}{last}.")}
 
 
 def atomic_save(data: dict, path: Path) -> None:
