@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from model import cli
-from model.config import tiny
+from model.config import PoseHeadConfig, tiny
 from model.export import default_intrinsics, export_onnx, unsupported_ops
 from model.postprocess import OUTPUT_NAMES, DetectionModel
 from model.tinydetr_pose import build_model
@@ -60,6 +60,29 @@ def test_onnxruntime_matches_pytorch(exported, batch):
     np.testing.assert_allclose(got["boxes"], expected["boxes"].numpy(), atol=1e-4)
     np.testing.assert_allclose(got["rotations"], expected["rotations"].numpy(), atol=1e-4)
     np.testing.assert_allclose(got["translations"], expected["translations"].numpy(), rtol=1e-4, atol=1e-7)
+
+
+def test_box_relative_depth_exports_with_the_same_translations(tmp_path):
+    torch.manual_seed(0)
+    model = build_model(tiny(group_detr=1, pose=PoseHeadConfig(depth_from_box=True))).eval()
+    with torch.no_grad():
+        model.pose_heads.depth_embed.layers[-1].weight.normal_(0.0, 0.05)
+        model.bbox_embed.layers[-1].weight.normal_(0.0, 0.05)  # boxes of different sizes
+    path = export_onnx(model, tmp_path / "box_depth.onnx", (HEIGHT, WIDTH), "test-box-depth")
+    assert unsupported_ops(onnx.load(str(path))) == set()
+    images, intrinsics = inputs(2)
+    with torch.no_grad():
+        expected = dict(zip(OUTPUT_NAMES, DetectionModel(model, 100)(images, intrinsics), strict=True))
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = dict(
+        zip(
+            OUTPUT_NAMES,
+            session.run(None, {"images": images.numpy(), "intrinsics": intrinsics.numpy()}),
+            strict=True,
+        )
+    )
+    np.testing.assert_allclose(got["translations"], expected["translations"].numpy(), rtol=1e-4, atol=1e-7)
+    assert np.std(np.log(got["translations"][..., 2])) > 0.01  # depth does follow the box sizes
 
 
 def test_graph_is_deployable_and_carries_metadata(exported):
