@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -40,26 +41,29 @@ def inputs(batch: int) -> tuple[torch.Tensor, torch.Tensor]:
     return images, intrinsics
 
 
+def engine_and_torch_outputs(
+    model: torch.nn.Module, path: Path, images: torch.Tensor, intrinsics: torch.Tensor
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The exported engine's outputs and the PyTorch model's (through the same top-k), by output name."""
+    with torch.no_grad():
+        torch_outputs = DetectionModel(model, 100)(images, intrinsics)
+    expected = {name: value.numpy() for name, value in zip(OUTPUT_NAMES, torch_outputs, strict=True)}
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feeds = {"images": images.numpy(), "intrinsics": intrinsics.numpy()}
+    return dict(zip(OUTPUT_NAMES, session.run(None, feeds), strict=True)), expected
+
+
 @pytest.mark.parametrize("batch", [1, 2])
 def test_onnxruntime_matches_pytorch(exported, batch):
     model, path = exported
     images, intrinsics = inputs(batch)
-    with torch.no_grad():
-        expected = dict(zip(OUTPUT_NAMES, DetectionModel(model, 100)(images, intrinsics), strict=True))
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    got = dict(
-        zip(
-            OUTPUT_NAMES,
-            session.run(None, {"images": images.numpy(), "intrinsics": intrinsics.numpy()}),
-            strict=True,
-        )
-    )
+    got, expected = engine_and_torch_outputs(model, path, images, intrinsics)
     assert got["boxes"].shape == (batch, 100, 4) and got["labels"].dtype == np.int64
-    np.testing.assert_array_equal(got["labels"], expected["labels"].numpy())
-    np.testing.assert_allclose(got["scores"], expected["scores"].numpy(), atol=1e-4)
-    np.testing.assert_allclose(got["boxes"], expected["boxes"].numpy(), atol=1e-4)
-    np.testing.assert_allclose(got["rotations"], expected["rotations"].numpy(), atol=1e-4)
-    np.testing.assert_allclose(got["translations"], expected["translations"].numpy(), rtol=1e-4, atol=1e-7)
+    np.testing.assert_array_equal(got["labels"], expected["labels"])
+    np.testing.assert_allclose(got["scores"], expected["scores"], atol=1e-4)
+    np.testing.assert_allclose(got["boxes"], expected["boxes"], atol=1e-4)
+    np.testing.assert_allclose(got["rotations"], expected["rotations"], atol=1e-4)
+    np.testing.assert_allclose(got["translations"], expected["translations"], rtol=1e-4, atol=1e-7)
 
 
 def test_box_relative_depth_exports_with_the_same_translations(tmp_path):
@@ -71,17 +75,8 @@ def test_box_relative_depth_exports_with_the_same_translations(tmp_path):
     path = export_onnx(model, tmp_path / "box_depth.onnx", (HEIGHT, WIDTH), "test-box-depth")
     assert unsupported_ops(onnx.load(str(path))) == set()
     images, intrinsics = inputs(2)
-    with torch.no_grad():
-        expected = dict(zip(OUTPUT_NAMES, DetectionModel(model, 100)(images, intrinsics), strict=True))
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    got = dict(
-        zip(
-            OUTPUT_NAMES,
-            session.run(None, {"images": images.numpy(), "intrinsics": intrinsics.numpy()}),
-            strict=True,
-        )
-    )
-    np.testing.assert_allclose(got["translations"], expected["translations"].numpy(), rtol=1e-4, atol=1e-7)
+    got, expected = engine_and_torch_outputs(model, path, images, intrinsics)
+    np.testing.assert_allclose(got["translations"], expected["translations"], rtol=1e-4, atol=1e-7)
     assert np.std(np.log(got["translations"][..., 2])) > 0.01  # depth does follow the box sizes
 
 
