@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -394,6 +395,31 @@ def test_error_budget_measures_depth_regressing_to_the_mean(dataset) -> None:
     budget = error_budget(dataset.records, dataset.models, result, config)
     assert budget.depth_slope == pytest.approx(0.5)
     assert budget.median_lateral_error_m == pytest.approx(0.0, abs=1e-12)
+
+
+def test_error_budget_splits_the_depth_error_by_visibility(dataset) -> None:
+    from training.evaluation.error_budget import error_budget, format_error_budget
+
+    perfect = perfect_predictions(dataset)
+    occluded = {(p.scene_id, p.im_id, p.obj_id) for p in perfect[::2]}  # these become 25 % visible
+    predictions = [  # the occluded ones 20 % too far along their true ray, the rest exact
+        replace(p, t_m=p.t_m * 1.2) if (p.scene_id, p.im_id, p.obj_id) in occluded else p for p in perfect
+    ]
+    config = EvaluationConfig(bop=False)
+    result = evaluate_predictions(dataset.records, dataset.models, predictions, config)
+    instances = [
+        replace(inst, visib_fract=0.25 if (inst.scene_id, inst.im_id, inst.obj_id) in occluded else 1.0)
+        for inst in result.instances
+    ]
+    budget = error_budget(dataset.records, dataset.models, replace(result, instances=instances), config)
+    low, full = budget.by_visibility  # the empty middle strata are left out
+    assert (low.low, low.high, low.instances, low.misses) == (0.0, 0.3, len(occluded), 0)
+    assert (full.low, full.high, full.instances) == (0.9, 1.0, len(perfect) - len(occluded))
+    assert low.median_relative_depth_error == pytest.approx(0.2) and low.depth_slope == pytest.approx(1.0)
+    assert full.median_relative_depth_error == pytest.approx(0.0, abs=1e-12)
+    assert full.auc_adds_pooled == pytest.approx(100.0) and low.auc_adds_pooled < 100.0
+    assert low.auc_adds_pooled_true_depth == pytest.approx(100.0)  # the error was depth alone
+    assert "[0.9, 1.0]" in format_error_budget(budget)
 
 
 def test_error_budget_keeps_misses_as_misses(dataset) -> None:

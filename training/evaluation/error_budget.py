@@ -12,6 +12,10 @@ prediction answers which ground-truth instance) and swaps in the true value of o
 
 The AUC gained by an oracle is what perfecting that head would be worth on this split. A missed instance
 (no prediction of its object) stays a miss in every row, so `misses` bounds all of them.
+
+The same statistics per visibility stratum (BOP's visib_fract) say whether an error is the head's or the
+occlusion's: a depth head that reads apparent size follows the true depth on unoccluded objects and loses
+it as the visible part shrinks.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from training.evaluation.evaluate import (
     _summarise,
     adds_distance,
 )
+from training.metrics.auc import vocap_auc
 
 Pose = tuple[np.ndarray, np.ndarray]  # (R 3x3, t metres)
 Oracle = Callable[[Pose, Pose], Pose]  # (predicted, true) -> the pose to score
@@ -53,6 +58,23 @@ ORACLES: dict[str, Oracle] = {
 }
 
 
+VISIBILITY_EDGES = (0.0, 0.3, 0.6, 0.9)  # strata [0, 0.3), [0.3, 0.6), [0.6, 0.9), [0.9, 1]
+
+
+@dataclass(frozen=True)
+class VisibilityStratum:
+    """The instances whose visible fraction lies in [low, high) (the last stratum includes 1)."""
+
+    low: float
+    high: float
+    instances: int
+    misses: int
+    auc_adds_pooled: float  # as predicted, pooled over the stratum's instances (few per object)
+    auc_adds_pooled_true_depth: float
+    median_relative_depth_error: float
+    depth_slope: float
+
+
 @dataclass(frozen=True)
 class ErrorBudget:
     """ADD-S AUC (mean over objects, percent) per oracle, and the assigned predictions' error statistics."""
@@ -68,6 +90,7 @@ class ErrorBudget:
     # true depth; towards 0: it answers the dataset's typical depth whatever the object's apparent size).
     depth_bias: float
     depth_slope: float
+    by_visibility: list[VisibilityStratum]
 
 
 def error_budget(
@@ -85,11 +108,13 @@ def error_budget(
     points = {obj: _model_points_m(model, config) for obj, model in models.items()}
     distances: dict[str, list[float]] = {name: [] for name in ORACLES}
     depth, relative, lateral, log_depth_pairs = [], [], [], []
+    log_depths: list[tuple[float, float] | None] = []  # (log t_z,gt, log t_z) per instance, None: a miss
     for inst in result.instances:
         pred = inst.prediction
         if pred is None:
             for values in distances.values():
                 values.append(float("inf"))
+            log_depths.append(None)
             continue
         gt = truth[(inst.scene_id, inst.im_id, inst.gt_id)]
         predicted = (np.asarray(pred.R, float), np.asarray(pred.t_m, float))
@@ -99,6 +124,7 @@ def error_budget(
         depth.append(abs(predicted[1][2] - gt[1][2]))
         relative.append(predicted[1][2] / gt[1][2] - 1.0)
         log_depth_pairs.append((np.log(gt[1][2]), np.log(max(predicted[1][2], 1e-6))))
+        log_depths.append(log_depth_pairs[-1])
         lateral.append(float(np.linalg.norm(_true_depth(predicted, gt)[1] - gt[1])))
     cap = config.max_distance_m
     auc = {"as predicted": result.auc_adds.mean}
@@ -114,7 +140,38 @@ def error_budget(
         median_lateral_error_m=_median(lateral),
         depth_bias=_median(relative),
         depth_slope=_slope(log_depth_pairs),
+        by_visibility=_visibility_strata(result.instances, distances["true depth"], log_depths, cap),
     )
+
+
+def _visibility_strata(
+    instances: Sequence[Any],
+    true_depth_adds_m: list[float],
+    log_depths: list[tuple[float, float] | None],
+    cap: float,
+) -> list[VisibilityStratum]:
+    """The budget's depth statistics per visibility stratum; empty strata are left out."""
+    highs = (*VISIBILITY_EDGES[1:], float("inf"))
+    strata = []
+    for low, high in zip(VISIBILITY_EDGES, highs, strict=True):
+        rows = [i for i, inst in enumerate(instances) if low <= inst.visib_fract < high]
+        if not rows:
+            continue
+        pairs = [log_depths[i] for i in rows if log_depths[i] is not None]
+        strata.append(
+            VisibilityStratum(
+                low=low,
+                high=min(high, 1.0),
+                instances=len(rows),
+                misses=len(rows) - len(pairs),
+                auc_adds_pooled=100.0 * vocap_auc([instances[i].adds_m for i in rows], cap, undefined=0.0),
+                auc_adds_pooled_true_depth=100.0
+                * vocap_auc([true_depth_adds_m[i] for i in rows], cap, undefined=0.0),
+                median_relative_depth_error=_median([abs(np.expm1(y - x)) for x, y in pairs]),
+                depth_slope=_slope(pairs),
+            )
+        )
+    return strata
 
 
 def _slope(pairs: list[tuple[float, float]]) -> float:
@@ -149,5 +206,15 @@ def format_error_budget(budget: ErrorBudget) -> str:
         f"median lateral error {budget.median_lateral_error_m * 1000:.1f} mm",
         f"depth bias (median t_z / t_z,gt - 1) {budget.depth_bias:+.1%}, "
         f"slope of log t_z on log t_z,gt {budget.depth_slope:.2f} (1 = follows the true depth)",
+        "",
+        "visible fraction  instances  ADD-S AUC  (true depth)  median |t_z error|  depth slope",
     ]
+    for stratum in budget.by_visibility:
+        closing = "]" if stratum.high >= 1.0 else ")"
+        lines.append(
+            f"[{stratum.low:.1f}, {stratum.high:.1f}{closing}      {stratum.instances:9d}  "
+            f"{stratum.auc_adds_pooled:9.2f}  {stratum.auc_adds_pooled_true_depth:12.2f}  "
+            f"{stratum.median_relative_depth_error:18.1%}  {stratum.depth_slope:11.2f}"
+        )
+    lines.append("(ADD-S AUC pooled over each stratum's instances)")
     return "\n".join(lines)
