@@ -107,7 +107,7 @@ def error_budget(
     }
     points = {obj: _model_points_m(model, config) for obj, model in models.items()}
     distances: dict[str, list[float]] = {name: [] for name in ORACLES}
-    depth, relative, lateral, log_depth_pairs = [], [], [], []
+    depth, relative, lateral = [], [], []
     log_depths: list[tuple[float, float] | None] = []  # (log t_z,gt, log t_z) per instance, None: a miss
     for inst in result.instances:
         pred = inst.prediction
@@ -123,8 +123,7 @@ def error_budget(
             distances[name].append(adds_distance(points[inst.obj_id], R, t, *gt))
         depth.append(abs(predicted[1][2] - gt[1][2]))
         relative.append(predicted[1][2] / gt[1][2] - 1.0)
-        log_depth_pairs.append((np.log(gt[1][2]), np.log(max(predicted[1][2], 1e-6))))
-        log_depths.append(log_depth_pairs[-1])
+        log_depths.append((np.log(gt[1][2]), np.log(max(predicted[1][2], 1e-6))))
         lateral.append(float(np.linalg.norm(_true_depth(predicted, gt)[1] - gt[1])))
     cap = config.max_distance_m
     auc = {"as predicted": result.auc_adds.mean}
@@ -139,7 +138,7 @@ def error_budget(
         median_relative_depth_error=_median([abs(r) for r in relative]),
         median_lateral_error_m=_median(lateral),
         depth_bias=_median(relative),
-        depth_slope=_slope(log_depth_pairs),
+        depth_slope=_slope([pair for pair in log_depths if pair is not None]),
         by_visibility=_visibility_strata(result.instances, distances["true depth"], log_depths, cap),
     )
 
