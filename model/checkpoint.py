@@ -65,8 +65,12 @@ def save_checkpoint(
     return path
 
 
-def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
-    """Read and validate a checkpoint file without building the network."""
+def read_checkpoint(path: str | os.PathLike, ema: bool = False) -> Checkpoint:
+    """Read and validate a checkpoint file without building the network.
+
+    With `ema`, the weights are the exponential moving average a training checkpoint (`runs/NAME/last.pt`)
+    carries: `best.pt` holds them only at epoch ends, this reads them at any saved step.
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(path, "no such file")
@@ -97,19 +101,32 @@ def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
     except ConfigError as err:
         raise CheckpointError(path, f"bad config: {err}") from err
     known = {"format", "format_version", "model", "config", "class_names", "metadata"}
+    state_dict, metadata = data["model"], dict(data.get("metadata") or {})
+    if ema:
+        averaged = data.get("ema")
+        if not isinstance(averaged, dict) or not isinstance(averaged.get("module"), dict):
+            raise CheckpointError(
+                path, "no EMA weights (read a training run's last.pt, of a run with ema.enabled)"
+            )
+        state_dict = averaged["module"]
+        metadata["weights"] = "ema"
+        step = (data.get("train_state") or {}).get("step")
+        if step is not None:
+            metadata["step"] = int(step)
     return Checkpoint(
-        state_dict=data["model"],
+        state_dict=state_dict,
         config=config,
-        metadata=dict(data.get("metadata") or {}),
+        metadata=metadata,
         extra={k: v for k, v in data.items() if k not in known},
     )
 
 
-def load_model(path: str | os.PathLike) -> tuple[torch.nn.Module, Checkpoint]:
-    """Build the network from a checkpoint's config and load its weights (strict). Returns it in eval mode."""
+def load_model(path: str | os.PathLike, ema: bool = False) -> tuple[torch.nn.Module, Checkpoint]:
+    """Build the network from a checkpoint's config and load its weights (strict), the EMA ones with `ema`.
+    Returns it in eval mode."""
     from model.tinydetr_pose import build_model
 
-    checkpoint = read_checkpoint(path)
+    checkpoint = read_checkpoint(path, ema=ema)
     model = build_model(checkpoint.config)
     missing, unexpected = _compare_keys(model.state_dict(), checkpoint.state_dict)
     if missing or unexpected:

@@ -33,6 +33,11 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--weights", type=Path, help="a tinydetr-pose checkpoint")
     source.add_argument("--random-init", action="store_true", help="an untrained network (tests, benchmarks)")
+    parser.add_argument(
+        "--ema",
+        action="store_true",
+        help="with --weights runs/NAME/last.pt: export its EMA weights (best.pt has them at epoch ends only)",
+    )
     parser.add_argument("--output", type=Path, required=True, help="the .onnx file to write")
     _add_size(parser)
     _add_preset(parser)
@@ -104,7 +109,7 @@ def _model_from_args(args: argparse.Namespace):
     from model.tinydetr_pose import build_model
 
     if getattr(args, "weights", None):
-        model, checkpoint = load_model(args.weights)
+        model, checkpoint = load_model(args.weights, ema=getattr(args, "ema", False))
     else:
         torch.manual_seed(getattr(args, "seed", 0))
         model, checkpoint = build_model(preset(args.preset)).eval(), None
@@ -125,6 +130,8 @@ def run_export(args: argparse.Namespace) -> int:
         raise ConfigError("--validate compares the engine with its checkpoint: give --weights")
     if args.save_inference_checkpoint is not None and args.weights is None:
         raise ConfigError("--save-inference-checkpoint needs --weights")
+    if args.ema and args.weights is None:
+        raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
     model, checkpoint = _model_from_args(args)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
@@ -156,7 +163,7 @@ def run_export(args: argparse.Namespace) -> int:
         from training.evaluation.command import validate_onnx_against_torch
 
         scores = validate_onnx_against_torch(
-            path, args.weights, args.validate, args.validate_split, args.max_auc_drop
+            path, args.weights, args.validate, args.validate_split, args.max_auc_drop, ema=args.ema
         )
         print(
             f"validated on {args.validate}/{args.validate_split}: ADD-S AUC torch {scores['torch']:.2f}, "

@@ -18,7 +18,7 @@ import torch
 
 from model.checkpoint import save_checkpoint
 from model.config import PoseHeadConfig, tiny
-from model.errors import ConfigError
+from model.errors import CheckpointError, ConfigError
 from model.tinydetr_pose import build_model
 from training.config import OptimConfig, load_config, resumed_config
 from training.loop import initialise_weights, resize_batch
@@ -175,6 +175,35 @@ def test_fine_tuning_across_depth_parametrisations_restarts_the_depth_output_onl
         same.state_dict()["pose_heads.depth_embed.layers.1.bias"],
         source["pose_heads.depth_embed.layers.1.bias"],
     )
+
+
+def test_ema_weights_load_from_a_training_checkpoint(tmp_path):
+    """`load_model(last.pt, ema=True)` (eval and export `--ema`) takes the averaged weights, not the raw."""
+    from model.checkpoint import checkpoint_dict, load_model
+    from training.ema import ModelEMA
+
+    config = tiny().replace(num_classes=2, class_names=("a", "b"))
+    torch.manual_seed(0)
+    model = build_model(config)
+    ema = ModelEMA(model, decay=0.5)
+    with torch.no_grad():
+        for parameter in model.parameters():
+            parameter.add_(1.0)
+    ema.update(model)  # the average sits halfway between the initial and the shifted weights
+    last = tmp_path / "last.pt"
+    torch.save({**checkpoint_dict(model, config), "ema": ema.state_dict(), "train_state": {"step": 42}}, last)
+
+    raw, _ = load_model(last)
+    averaged, checkpoint = load_model(last, ema=True)
+    name, value = next(iter(model.state_dict().items()))
+    assert torch.equal(raw.state_dict()[name], value)
+    assert torch.equal(averaged.state_dict()[name], ema.module.state_dict()[name])
+    assert not torch.equal(averaged.state_dict()[name], value)
+    assert checkpoint.metadata["weights"] == "ema" and checkpoint.metadata["step"] == 42
+
+    plain = save_checkpoint(tmp_path / "plain.pt", model, config)
+    with pytest.raises(CheckpointError, match="no EMA weights"):
+        load_model(plain, ema=True)
 
 
 def test_resize_batch_keeps_the_targets_consistent():

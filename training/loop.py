@@ -625,26 +625,3 @@ def plot_results(run_dir: Path, history: list[dict[str, Any]], columns: list[str
 def train(config: TrainConfig, resume: bool = False, resume_overrides: tuple[str, ...] = ()) -> Path:
     """Train (or resume) a run; returns its folder."""
     return Trainer(config, resume=resume, resume_overrides=resume_overrides).fit()
-
-
-def ema_checkpoint(last_pt: str | Path, output: str | Path) -> Path:
-    """Write the EMA weights of a training checkpoint (`runs/NAME/last.pt`) as a model checkpoint.
-
-    `best.pt` holds the evaluated (EMA) weights only at epoch ends; this takes them at any saved step, e.g.
-    when a CPU run is stopped mid-epoch: `python -c "from training.loop import ema_checkpoint;
-    ema_checkpoint('runs/synth-ycbv/last.pt', 'runs/synth-ycbv/ema.pt')"`.
-    """
-    data = torch.load(last_pt, map_location="cpu", weights_only=True)
-    if not data.get("ema"):
-        raise ConfigError(f"{last_pt}: no EMA weights in this checkpoint (ema.enabled was false)")
-    state = data["train_state"]
-    out = dict(data)
-    for key in ("optimizer", "scaler", "ema", "train_state", "train_config"):
-        out.pop(key, None)
-    out["model"] = data["ema"]["module"]
-    out["metadata"] = {**data.get("metadata", {}), "weights": "ema", "step": state["step"]}
-    output = Path(output)
-    tmp = output.with_name(output.name + ".tmp")
-    torch.save(out, tmp)
-    os.replace(tmp, output)
-    return output

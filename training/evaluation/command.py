@@ -42,6 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-vsd", action="store_true", help="skip VSD (no rendering)")
     parser.add_argument("--min-score", type=float, default=0.0, help="drop detections below this score")
     parser.add_argument("--device", default="cpu", help="torch device for --weights")
+    parser.add_argument(
+        "--ema",
+        action="store_true",
+        help="with --weights runs/NAME/last.pt: score its EMA weights (best.pt has them at epoch ends only)",
+    )
     parser.add_argument("--draw", type=int, default=8, help="images with drawn poses in the report")
     parser.add_argument(
         "--error-budget",
@@ -113,10 +118,16 @@ def produce_predictions(args: argparse.Namespace, data: Any) -> list:
 
     if args.results is not None:
         return predictors.csv_predictions(args.results, data.records)
+    if args.ema and args.weights is None:
+        from model.errors import ConfigError
+
+        raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
     if args.onnx is not None:
         predictor = predictors.OnnxPredictor(args.onnx, data.obj_ids, args.min_score)
     else:
-        predictor = predictors.TorchPredictor(args.weights, data.obj_ids, args.min_score, args.device)
+        predictor = predictors.TorchPredictor(
+            args.weights, data.obj_ids, args.min_score, args.device, ema=args.ema
+        )
     return predictors.predict_records(predictor, data.records, progress=_progress)
 
 
@@ -138,7 +149,12 @@ def object_names(data: Any) -> dict[int, str]:
 
 
 def validate_onnx_against_torch(
-    onnx_path: str | Path, weights: str | Path, data: str | Path, split: str, max_drop: float = 0.5
+    onnx_path: str | Path,
+    weights: str | Path,
+    data: str | Path,
+    split: str,
+    max_drop: float = 0.5,
+    ema: bool = False,
 ) -> dict[str, float]:
     """Evaluate the ONNX engine and the checkpoint it came from on one split (ADD-S AUC, mean over objects).
 
@@ -152,7 +168,7 @@ def validate_onnx_against_torch(
 
     dataset = load_evaluation_data(data, split)
     config = EvaluationConfig(bop=False)
-    torch_predictor = predictors.TorchPredictor(weights, dataset.obj_ids)
+    torch_predictor = predictors.TorchPredictor(weights, dataset.obj_ids, ema=ema)
     onnx_predictor = predictors.OnnxPredictor(onnx_path, torch_predictor.obj_ids)
     scores = {}
     for name, predictor in (("torch", torch_predictor), ("onnx", onnx_predictor)):

@@ -89,13 +89,14 @@ class TorchPredictor:
         obj_ids: Sequence[int] | None = None,
         min_score: float = 0.0,
         device: str = "cpu",
+        ema: bool = False,
     ) -> None:
         import torch
 
         from model.checkpoint import load_model
 
         self.torch = torch
-        self.model, checkpoint = load_model(weights)
+        self.model, checkpoint = load_model(weights, ema=ema)
         self.device = torch.device(device)
         self.model.to(self.device)
         self.config = checkpoint.config
