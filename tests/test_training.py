@@ -246,6 +246,13 @@ def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
     process.wait()
     killed_at = torch.load(last, weights_only=True)["train_state"]
     assert 4 <= killed_at["step"] < 9, "the run finished before it could be killed"
+    # What a killed run may leave behind: TensorBoard points flushed after its last checkpoint.
+    from torch.utils.tensorboard import SummaryWriter
+
+    stale = SummaryWriter(str(runs / "resumed"))
+    for step in range(killed_at["step"] + 1, killed_at["step"] + 3):
+        stale.add_scalar("train/lr", -1.0, step)
+    stale.close()
     # Resume with the same command line plus a learning-rate drop from step 7 (the last epoch).
     resume_args = [*args[:-2], "optim.lr_drop_step=7", *args[-2:], "--resume"]
     subprocess.run([sys.executable, str(script), *resume_args], env=_env(), check=True, timeout=600)
@@ -260,6 +267,15 @@ def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
     # The optimiser state went on counting too: Adam's step equals the run's step count.
     adam_steps = {int(s["step"]) for s in final["optimizer"]["state"].values()}
     assert adam_steps == {9}
+    # TensorBoard shows each step once: the points logged after the last checkpoint before the kill are
+    # purged when the resumed run logs them again.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(runs / "resumed"))
+    events.Reload()
+    points = events.Scalars("train/lr")
+    assert [e.step for e in points] == list(range(1, 10))
+    assert all(e.value != -1.0 for e in points)  # the resumed run's, not the stale ones
 
 
 @pytest.mark.slow

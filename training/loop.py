@@ -386,7 +386,10 @@ class Trainer:
             (self.run_dir / "config.yaml").write_text(config.to_yaml())
             from torch.utils.tensorboard import SummaryWriter
 
-            self.writer = SummaryWriter(str(self.run_dir))
+            # On resume, TensorBoard hides the points a killed run logged after its last checkpoint (the
+            # resumed run logs those steps again), instead of drawing each of them twice.
+            purge_step = self.state.step + 1 if resume_data else None
+            self.writer = SummaryWriter(str(self.run_dir), purge_step=purge_step)
 
     # -- checkpoints ----------------------------------------------------------------------------------------
 
