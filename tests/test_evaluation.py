@@ -280,6 +280,15 @@ def test_eval_command_reports_a_malformed_csv_in_one_line(dataset, tmp_path: Pat
     assert "broken_toy-test.csv" in message and "line 2" in message and "\n" not in message
 
 
+def test_eval_command_ema_needs_a_checkpoint(tmp_path: Path, capsys) -> None:
+    """`--ema` with an engine is refused in one line before any data is read (the data path is not there)."""
+    engine, missing = tmp_path / "x.onnx", tmp_path / "none"
+    argv = ["eval", "--onnx", str(engine), "--ema", "--data", str(missing), "--split", "t"]
+    assert run_eval(argv) == 2
+    message = capsys.readouterr().err.strip()
+    assert "--ema" in message and "--weights" in message and "\n" not in message
+
+
 def test_symmetric_flag() -> None:
     assert command.parse_symmetric("13, 16,19") == frozenset({13, 16, 19})
     assert command.parse_symmetric("models") is None

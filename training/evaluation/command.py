@@ -76,8 +76,12 @@ def dataset_name(root: Path) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from model.errors import ConfigError
     from training.evaluation.data import load_depth_mm, load_evaluation_data, renderer_factory
     from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
+
+    if args.ema and args.weights is None:  # before the data loads: fail in a second, not after it
+        raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
 
     config = EvaluationConfig(
         symmetric_obj_ids=parse_symmetric(args.symmetric), bop=not args.no_bop, vsd=not args.no_vsd
@@ -118,10 +122,6 @@ def produce_predictions(args: argparse.Namespace, data: Any) -> list:
 
     if args.results is not None:
         return predictors.csv_predictions(args.results, data.records)
-    if args.ema and args.weights is None:
-        from model.errors import ConfigError
-
-        raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
     if args.onnx is not None:
         predictor = predictors.OnnxPredictor(args.onnx, data.obj_ids, args.min_score)
     else:
