@@ -85,13 +85,17 @@ def test_bundled_engine_answers_the_same_through_both_paths() -> None:
     full = LocalPredictor(engine, fast_jpeg_decode=False).predict(data, K, options)
     fast = LocalPredictor(engine, fast_jpeg_decode=True).predict(data, K, options)
     assert (fast.image.width, fast.image.height) == (full.image.width, full.image.height) == (640, 480)
+    # The reduced decode differs from a full decode plus resize by about half a grey level, which moves a
+    # young model's answers a little (up to 6 px and 3 % of depth on this frame's large, overlapping objects).
+    # A geometry slip (K or the boxes not scaled by the reduction) would move them by half the frame.
     for reference in full.detections[:3]:
+        depth = reference.translation_m[2]
         close = [
             d
             for d in fast.detections
             if d.class_id == reference.class_id
-            and np.linalg.norm(np.subtract(d.translation_m, reference.translation_m)) < 0.01
-            and np.abs(np.subtract(d.box_xyxy, reference.box_xyxy)).max() < 3.0
+            and np.linalg.norm(np.subtract(d.translation_m, reference.translation_m)) < 0.05 * depth
+            and np.abs(np.subtract(d.box_xyxy, reference.box_xyxy)).max() < 12.0
         ]
         assert close, f"no fast-path match for {reference}"
 
