@@ -23,16 +23,72 @@ def test_bundled_files_fit_the_size_budget_and_load():
     assert checkpoint.metadata["obj_ids"] == [2, 4, 5, 12, 14, 15]
 
 
-@pytest.mark.slow
-def test_bundled_engine_keeps_its_pinned_accuracy_on_the_heldout_split(tmp_path):
-    from training.evaluation.heldout import evaluate_engine, generate_heldout
+@pytest.fixture(scope="module")
+def heldout_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The held-out split, rendered once by its seed for the tests below."""
+    from training.evaluation.heldout import generate_heldout
 
-    pinned = json.loads(PINNED.read_text())
-    measured = evaluate_engine(ONNX, generate_heldout(tmp_path / "heldout"))
+    return generate_heldout(tmp_path_factory.mktemp("heldout"))
+
+
+@pytest.fixture(scope="module")
+def heldout_measured(heldout_root: Path) -> dict:
+    """The bundled engine's held-out metrics, measured here as `heldout.py --write` measured the pin."""
+    from training.evaluation.heldout import evaluate_engine
+
+    return evaluate_engine(ONNX, heldout_root)
+
+
+@pytest.mark.slow
+def test_bundled_engine_keeps_its_pinned_accuracy_on_the_heldout_split(heldout_measured):
+    pinned, measured = json.loads(PINNED.read_text()), heldout_measured
     assert measured["instances"] == pinned["instances"]  # the same split was rendered
     assert measured["detection_score_threshold"] == pinned["detection_score_threshold"]
     assert measured["auc_adds_mean"] >= pinned["auc_adds_mean"] - ALLOWED_DROP, measured
     assert measured["detection_recall"] >= pinned["detection_recall"] - ALLOWED_DROP, measured
+
+
+def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool) -> tuple[float, float]:
+    """(mean ADD-S AUC, detection recall) of the held-out split posted through the service's own pipeline:
+    the JPEG files' bytes, header checks, decode, letterbox, engine, detections in original pixels."""
+    import numpy as np
+
+    from service.engine import load_engine
+    from service.pipeline import LocalPredictor, PredictOptions
+    from training.evaluation.data import load_evaluation_data
+    from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
+    from training.evaluation.heldout import DETECTION_SCORE_THRESHOLD, HELDOUT_SPLIT
+    from training.evaluation.results_csv import Prediction
+
+    data = load_evaluation_data(root, HELDOUT_SPLIT)
+    local = LocalPredictor(
+        load_engine(ONNX, ["CPUExecutionProvider"], spin=False), fast_jpeg_decode=fast_jpeg_decode
+    )
+    every_pair = PredictOptions(score_threshold=0.0, all_labels=True)  # what the evaluation scores
+    predictions = []
+    for record in data.records:
+        response = local.predict(record.rgb_path.read_bytes(), record.K, every_pair)
+        predictions += [
+            Prediction(record.scene_id, record.im_id, d.obj_id, d.score, np.asarray(d.rotation),
+                       np.asarray(d.translation_m))
+            for d in response.detections
+        ]  # fmt: skip
+    result = evaluate_predictions(data.records, data.models, predictions, EvaluationConfig(bop=False))
+    return result.auc_adds.mean, result.detection_recall(DETECTION_SCORE_THRESHOLD)
+
+
+@pytest.mark.slow
+def test_the_service_answers_with_the_pinned_accuracy(heldout_root, heldout_measured):
+    """metrics.json is measured with training's predictor (full decode); users get the service's pipeline.
+    With full decode the two must agree; the served default (libjpeg's reduced decode, pixels within half
+    a grey level) must keep the pinned accuracy too."""
+    full_auc, full_recall = _service_pipeline_metrics(heldout_root, fast_jpeg_decode=False)
+    assert full_auc == pytest.approx(heldout_measured["auc_adds_mean"], abs=0.05)
+    assert full_recall == pytest.approx(heldout_measured["detection_recall"], abs=0.05)
+    pinned = json.loads(PINNED.read_text())
+    fast_auc, fast_recall = _service_pipeline_metrics(heldout_root, fast_jpeg_decode=True)
+    assert fast_auc >= pinned["auc_adds_mean"] - ALLOWED_DROP, (fast_auc, pinned["auc_adds_mean"])
+    assert fast_recall >= pinned["detection_recall"] - ALLOWED_DROP, (fast_recall, pinned["detection_recall"])
 
 
 @pytest.mark.slow
