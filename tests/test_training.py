@@ -177,6 +177,38 @@ def test_fine_tuning_across_depth_parametrisations_restarts_the_depth_output_onl
     )
 
 
+def test_fine_tuning_across_query_group_counts_keeps_the_trained_group(tmp_path):
+    """An inference checkpoint (1 group) into a 3-group run, and a 3-group training one into 1 group."""
+    torch.manual_seed(0)
+    inference = build_model(tiny(group_detr=1))
+    with torch.no_grad():
+        for parameter in inference.parameters():
+            parameter.add_(0.01)
+    path = save_checkpoint(tmp_path / "inference.pt", inference, inference.config)
+    grouped = build_model(tiny(group_detr=3))
+    fresh_state = {k: v.clone() for k, v in grouped.state_dict().items()}
+    config = load_config(None, ["init.kind=checkpoint", f"init.path={path}", "model.group_detr=3"])
+    report = initialise_weights(grouped, config)
+    assert "query groups 1-2 start fresh: the checkpoint has 1" in report
+    rows = inference.config.num_queries
+    for key in ("query_feat.weight", "refpoint_embed.weight"):
+        loaded = grouped.state_dict()[key]
+        assert torch.equal(loaded[:rows], inference.state_dict()[key]), key
+        assert torch.equal(loaded[rows:], fresh_state[key][rows:]), key
+    assert torch.equal(
+        grouped.state_dict()["transformer.enc_output.0.weight"],
+        inference.state_dict()["transformer.enc_output.0.weight"],
+    )
+    path = save_checkpoint(tmp_path / "grouped.pt", grouped, grouped.config)
+    single = build_model(tiny(group_detr=1))
+    report = initialise_weights(single, load_config(None, ["init.kind=checkpoint", f"init.path={path}"]))
+    assert "start fresh" not in report
+    assert report.endswith(f"loaded {len(single.state_dict())} of {len(single.state_dict())} tensors")
+    assert torch.equal(
+        single.state_dict()["query_feat.weight"], grouped.state_dict()["query_feat.weight"][:rows]
+    )
+
+
 def test_ema_weights_load_from_a_training_checkpoint(tmp_path):
     """`load_model(last.pt, ema=True)` (eval and export `--ema`) takes the averaged weights, not the raw."""
     from model.checkpoint import checkpoint_dict, load_model

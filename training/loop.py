@@ -249,16 +249,48 @@ def initialise_weights(model: torch.nn.Module, config: TrainConfig) -> str:
     checkpoint = read_checkpoint(init.path)
     target = model.state_dict()
     reinitialised = reinterpreted_keys(checkpoint.config, model.config, target)
+    source = dict(checkpoint.state_dict)
+    shared_groups = min(checkpoint.config.group_detr, model.config.group_detr)
+    if checkpoint.config.num_queries == model.config.num_queries and shared_groups > 0:
+        source.update(group_query_tensors(source, target, shared_groups * model.config.num_queries))
     usable = {
         k: v
-        for k, v in checkpoint.state_dict.items()
+        for k, v in source.items()
         if k in target and v.shape == target[k].shape and k not in reinitialised
     }
     model.load_state_dict(usable, strict=False)
     report = f"fine-tuning from {init.path}: loaded {len(usable)} of {len(target)} tensors"
+    if model.config.group_detr > checkpoint.config.group_detr and all(k in usable for k in QUERY_TENSORS):
+        first, last = checkpoint.config.group_detr, model.config.group_detr - 1
+        groups = f"group {first}" if first == last else f"groups {first}-{last}"
+        report += f" (query {groups} start fresh: the checkpoint has {checkpoint.config.group_detr})"
     if reinitialised:
         report += f" (kept fresh: {', '.join(sorted(reinitialised))}: the depth parametrisation changed)"
     return report
+
+
+# The per-query embeddings, `num_queries` rows per query group, group 0 first.
+QUERY_TENSORS = ("refpoint_embed.weight", "query_feat.weight")
+
+
+def group_query_tensors(
+    source: dict[str, torch.Tensor], target: dict[str, torch.Tensor], shared_rows: int
+) -> dict[str, torch.Tensor]:
+    """The source's query embeddings resized to the target's group count.
+
+    An inference checkpoint keeps only query group 0 (all that inference runs), a training one all of its
+    groups. Fine-tuning across group counts keeps the groups both have, so group 0, the one that is
+    exported, starts as trained; groups the source lacks keep their fresh initialisation, as in group DETR
+    (copies of group 0 would stay identical to it: nothing in training tells the groups apart).
+    """
+    resized = {}
+    for key in QUERY_TENSORS:
+        if key not in source or key not in target or source[key].shape[1:] != target[key].shape[1:]:
+            continue
+        tensor = target[key].clone()
+        tensor[:shared_rows] = source[key][:shared_rows]
+        resized[key] = tensor
+    return resized
 
 
 def reinterpreted_keys(source: ModelConfig, target: ModelConfig, state_dict: dict) -> set[str]:
