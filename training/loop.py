@@ -262,8 +262,8 @@ def initialise_weights(model: torch.nn.Module, config: TrainConfig) -> str:
     report = f"fine-tuning from {init.path}: loaded {len(usable)} of {len(target)} tensors"
     if model.config.group_detr > checkpoint.config.group_detr and all(k in usable for k in QUERY_TENSORS):
         first, last = checkpoint.config.group_detr, model.config.group_detr - 1
-        groups = f"group {first}" if first == last else f"groups {first}-{last}"
-        report += f" (query {groups} start fresh: the checkpoint has {checkpoint.config.group_detr})"
+        groups = f"group {first} starts" if first == last else f"groups {first}-{last} start"
+        report += f" (query {groups} fresh: the checkpoint has {checkpoint.config.group_detr})"
     if reinitialised:
         report += f" (kept fresh: {', '.join(sorted(reinitialised))}: the depth parametrisation changed)"
     return report
