@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from model.tinydetr_pose import QUERY_TABLES
+
 GROUP_HEAD = re.compile(r"^transformer\.enc_(output|output_norm|out_class_embed|out_bbox_embed)\.(\d+)\.")
-QUERY_TABLES = ("refpoint_embed.weight", "query_feat.weight")
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,9 @@ from model.projector import Projector
 from model.two_stage import Transformer
 from model.vit import ViTEncoder
 
+# The per-query embeddings: `num_queries` rows per query group, group 0 first.
+QUERY_TABLES = ("refpoint_embed.weight", "query_feat.weight")
+
 
 class Backbone(nn.Module):
     """ViT encoder + projector: (B, 3, H, W) -> (B, 256, H/16, W/16)."""

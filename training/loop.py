@@ -33,7 +33,7 @@ from model.checkpoint import checkpoint_dict, read_checkpoint
 from model.config import ModelConfig
 from model.errors import CheckpointError, ConfigError
 from model.postprocess import postprocess
-from model.tinydetr_pose import build_model
+from model.tinydetr_pose import QUERY_TABLES, build_model
 from training.config import TrainConfig, resumed_config
 from training.ema import ModelEMA
 from training.losses import SetCriterion
@@ -250,8 +250,8 @@ def initialise_weights(model: torch.nn.Module, config: TrainConfig) -> str:
     target = model.state_dict()
     reinitialised = reinterpreted_keys(checkpoint.config, model.config, target)
     source = dict(checkpoint.state_dict)
-    shared_groups = min(checkpoint.config.group_detr, model.config.group_detr)
-    if checkpoint.config.num_queries == model.config.num_queries and shared_groups > 0:
+    if checkpoint.config.num_queries == model.config.num_queries:
+        shared_groups = min(checkpoint.config.group_detr, model.config.group_detr)
         source.update(group_query_tensors(source, target, shared_groups * model.config.num_queries))
     usable = {
         k: v
@@ -260,17 +260,13 @@ def initialise_weights(model: torch.nn.Module, config: TrainConfig) -> str:
     }
     model.load_state_dict(usable, strict=False)
     report = f"fine-tuning from {init.path}: loaded {len(usable)} of {len(target)} tensors"
-    if model.config.group_detr > checkpoint.config.group_detr and all(k in usable for k in QUERY_TENSORS):
+    if model.config.group_detr > checkpoint.config.group_detr and all(k in usable for k in QUERY_TABLES):
         first, last = checkpoint.config.group_detr, model.config.group_detr - 1
         groups = f"group {first} starts" if first == last else f"groups {first}-{last} start"
         report += f" (query {groups} fresh: the checkpoint has {checkpoint.config.group_detr})"
     if reinitialised:
         report += f" (kept fresh: {', '.join(sorted(reinitialised))}: the depth parametrisation changed)"
     return report
-
-
-# The per-query embeddings, `num_queries` rows per query group, group 0 first.
-QUERY_TENSORS = ("refpoint_embed.weight", "query_feat.weight")
 
 
 def group_query_tensors(
@@ -284,8 +280,8 @@ def group_query_tensors(
     (copies of group 0 would stay identical to it: nothing in training tells the groups apart).
     """
     resized = {}
-    for key in QUERY_TENSORS:
-        if key not in source or key not in target or source[key].shape[1:] != target[key].shape[1:]:
+    for key in QUERY_TABLES:
+        if key not in source or source[key].shape[1:] != target[key].shape[1:]:
             continue
         tensor = target[key].clone()
         tensor[:shared_rows] = source[key][:shared_rows]
