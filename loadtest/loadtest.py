@@ -99,6 +99,7 @@ class _Connection:
         self.host, self.port = parsed.hostname or "127.0.0.1", parsed.port or 80
         self.timeout_s = timeout_s
         self.conn: http.client.HTTPConnection | None = None
+        self.retry_after_s: float | None = None  # the last response's Retry-After, in seconds
 
     def post(self, path: str, body: bytes, headers: dict[str, str]) -> int:
         if self.conn is None:
@@ -107,6 +108,8 @@ class _Connection:
             self.conn.request("POST", path, body=body, headers=headers)
             response = self.conn.getresponse()
             response.read()
+            retry_after = response.getheader("Retry-After")
+            self.retry_after_s = float(retry_after) if retry_after and retry_after.isdigit() else None
             return response.status
         except (OSError, http.client.HTTPException):
             self.close()
@@ -129,12 +132,15 @@ def run_http(
     max_requests: int | None,
     api_key: str | None = None,
     max_in_flight: int = 64,
+    honour_retry_after: bool = False,
 ) -> Report:
     """POST the frame to /predict in closed-loop (`concurrency`) or open-loop (`rate`) mode.
 
     In rate mode, latency counts from each request's scheduled start, so a server that stalls is not
     hidden by the generator waiting for it (coordinated omission); at most `max_in_flight` requests are
     outstanding, and a start that finds them all busy waits, still timed from its schedule.
+    With `honour_retry_after`, a worker that gets a 503 with Retry-After waits that long (within the
+    duration) before its next request, as a well-behaved client does.
     """
     check_local(url)
     body, content_type = encode_predict_body(image, intrinsics)
@@ -157,6 +163,8 @@ def run_http(
                 latencies.append(finished - scheduled)
             else:
                 errors[status] += 1
+        if honour_retry_after and status == 503 and connection.retry_after_s:
+            time.sleep(max(0.0, min(connection.retry_after_s, deadline - time.perf_counter())))
 
     if mode == "concurrency":
         issued = [0]
@@ -257,6 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--intrinsics", default="600,600,320,240", help="fx,fy,cx,cy of the frame")
     parser.add_argument("--model", type=Path, help="the served ONNX engine, for the raw-engine baseline")
     parser.add_argument("--api-key")
+    parser.add_argument(
+        "--honour-retry-after", action="store_true", help="after a 503 with Retry-After, wait that long"
+    )
     parser.add_argument("--json", type=Path, help="also write the reports as JSON")
     args = parser.parse_args(argv)
     check_local(args.url)
@@ -265,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     intrinsics = tuple(float(v) for v in args.intrinsics.split(","))
     image = args.image.read_bytes() if args.image else synthetic_jpeg()
     reports = [run_http(args.url, image, intrinsics, args.mode, args.concurrency, args.rate, args.duration,
-                        args.max_requests, args.api_key)]  # fmt: skip
+                        args.max_requests, args.api_key,
+                        honour_retry_after=args.honour_retry_after)]  # fmt: skip
     if args.model:
         threads = args.concurrency if args.mode == "concurrency" else 1
         reports.append(

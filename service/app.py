@@ -32,6 +32,7 @@ from starlette.formparsers import MultiPartException
 from model.errors import ConfigError
 from service import schemas
 from service.batching import InferenceScheduler
+from service.draining import Drain, DrainMiddleware
 from service.engine import Engine, EngineMetadata, load_engine
 from service.errors import OverloadedError, RequestError
 from service.metrics import ServiceMetrics
@@ -91,6 +92,7 @@ JPEG_RESPONSE = {200: {"content": {"image/jpeg": {"schema": {"type": "string", "
 class AppState:
     settings: ServiceSettings
     metrics: ServiceMetrics
+    drain: Drain  # SIGTERM: see service/draining.py
     engine: Engine | None = None
     scheduler: InferenceScheduler | None = None
     ready: bool = False
@@ -323,7 +325,7 @@ def _error_response(
 def create_app(settings: ServiceSettings | None = None, engine: Engine | None = None) -> FastAPI:
     """Build the app. Without `engine`, the lifespan loads `settings.model_path` (ConfigError if unset)."""
     settings = settings or ServiceSettings()
-    state = AppState(settings=settings, metrics=ServiceMetrics(), engine=engine)
+    state = AppState(settings=settings, metrics=ServiceMetrics(), drain=Drain(), engine=engine)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -363,7 +365,8 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
         lifespan=lifespan,
     )
     app.state.tinypose = state
-    app.add_middleware(RequestMetricsMiddleware, metrics=state.metrics)
+    app.add_middleware(DrainMiddleware, drain=state.drain, retry_after_s=settings.retry_after_s)
+    app.add_middleware(RequestMetricsMiddleware, metrics=state.metrics)  # outermost
     _install_error_handlers(app)
 
     api_key_header = APIKeyHeader(name=API_KEY_HEADER, auto_error=False)
@@ -418,6 +421,8 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
         summary="Readiness: engine loaded and warmed up",
     )
     async def readyz() -> Response:
+        if state.drain.draining:
+            return JSONResponse({"status": "draining"}, status_code=503)
         if state.ready:
             return JSONResponse({"status": "ok"})
         return JSONResponse({"status": "engine not ready"}, status_code=503)
@@ -506,7 +511,7 @@ def _add_kserve_routes(app: FastAPI, state: AppState, protected: list) -> None:
 
     @app.get("/v2/health/ready", response_class=Response, responses=empty, tags=["kserve-v2"])
     async def v2_ready() -> Response:
-        return probe(state.ready)
+        return probe(state.ready and not state.drain.draining)
 
     @app.get("/v2", response_model=schemas.ServerMetadata, tags=["kserve-v2"])
     async def v2_server() -> schemas.ServerMetadata:
@@ -556,7 +561,8 @@ def _add_kserve_routes(app: FastAPI, state: AppState, protected: list) -> None:
              tags=["kserve-v2"])  # fmt: skip
     async def v2_model_ready(model_name: str) -> Response:
         meta = state.engine.metadata if state.engine else None
-        return probe(state.ready and meta is not None and meta.model_name == model_name)
+        ready = state.ready and not state.drain.draining
+        return probe(ready and meta is not None and meta.model_name == model_name)
 
 
 _KSERVE_TYPES = {"tensor(float)": "FP32", "tensor(int64)": "INT64", "tensor(float16)": "FP16"}

@@ -7,6 +7,7 @@ nothing here ever imports torch.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -39,6 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="decode large JPEGs at 1/2-1/8 size when the engine input is that much smaller (default on)",
     )
+    serve.add_argument("--drain-timeout", type=float, dest="drain_timeout_s",
+                       help="on SIGTERM, seconds for the requests inside to finish (default 10)")  # fmt: skip
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=run_serve)
 
@@ -79,6 +82,7 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         batch_max_size=args.batch_max_size,
         batch_timeout_ms=args.batch_timeout_ms,
         fast_jpeg_decode=args.fast_jpeg_decode,
+        drain_timeout_s=args.drain_timeout_s,
     )
 
 
@@ -87,6 +91,7 @@ def run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.app import create_app
+    from service.draining import CLOSE_TIMEOUT_S, DrainingServer
     from service.engine import load_engine
 
     settings = _settings_from_args(args)
@@ -100,13 +105,13 @@ def run_serve(args: argparse.Namespace) -> int:
         f"on {engine.providers}, http://{settings.host}:{settings.port}",
         file=sys.stderr,
     )
-    uvicorn.run(
-        create_app(settings, engine),
-        host=settings.host,
-        port=settings.port,
-        log_level=args.log_level,
-        timeout_graceful_shutdown=10,
-    )
+    app = create_app(settings, engine)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                            timeout_graceful_shutdown=CLOSE_TIMEOUT_S)  # fmt: skip
+    # SIGTERM drains first (new work 503, /readyz unready, what is inside answered), then uvicorn closes.
+    server = DrainingServer(config, app.state.tinypose.drain, settings.drain_timeout_s)
+    with contextlib.suppress(KeyboardInterrupt):  # uvicorn re-raises the Ctrl-C it handled
+        server.run()
     return 0
 
 

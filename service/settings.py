@@ -59,6 +59,12 @@ class ServiceSettings(BaseSettings):
     )
     warmup_runs: int = Field(2, ge=0, description="Engine calls at start-up before /readyz says ready.")
     retry_after_s: int = Field(1, ge=1, description="Retry-After of a 503 when the queue is full.")
+    drain_timeout_s: float = Field(
+        10.0,
+        ge=0.0,
+        description="On SIGTERM: how long the requests already inside may take to be answered while new "
+        "work gets 503 and /readyz says draining, before the listener closes (service/draining.py).",
+    )
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
 
