@@ -16,11 +16,14 @@ services:
     volumes:
       - ${TINYPOSE_MODEL_DIR:-../model/weights}:/models:ro
     read_only: true
+    tmpfs:
+      - /tmp  # multipart uploads above 1 MiB spool to a temporary file
     security_opt:
       - no-new-privileges:true
     cap_drop: [ALL]
     restart: unless-stopped
-    stop_grace_period: 15s
+    # SIGTERM drains (at most TINYPOSE_DRAIN_TIMEOUT_S, 10 s), then waits up to 10 s for connections.
+    stop_grace_period: 25s
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/readyz', timeout=2)"]
       interval: 15s
