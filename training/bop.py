@@ -95,7 +95,7 @@ class Instance:
     bbox_obj: tuple[int, int, int, int]  # x, y, w, h (pixels) of the full silhouette
     bbox_visib: tuple[int, int, int, int]  # x, y, w, h of the visible part
     visib_fract: float
-    px_count_all: int
+    px_count_all: int  # the three counts are -1 where scene_gt_info.json leaves them out
     px_count_valid: int
     px_count_visib: int
     mask_path: Path
@@ -246,7 +246,9 @@ class BopDataset:
         self.root = Path(root)
         if not self.root.is_dir():
             raise DatasetError(self.root, "dataset folder not found")
-        candidates = [models_dir] if models_dir else ["models_eval", "models"]
+        candidates = (
+            [models_dir] if models_dir else ["models_eval", "models"]
+        )  # relative to root, or absolute
         found = [self.root / name for name in candidates if (self.root / name / "models_info.json").is_file()]
         if not found:
             wanted = " or ".join(f"{name}/models_info.json" for name in candidates)
@@ -453,8 +455,11 @@ class BopDataset:
                 3, 3
             )
             t_mm = _numbers(_get(gt, "cam_t_m2c", gt_path, where), 3, gt_path, f"{where}.cam_t_m2c")
-            px_all = int(_number(info, "px_count_all", info_path, where))
-            px_visib = int(_number(info, "px_count_visib", info_path, where))
+            # Pixel counts are optional (hand-made ground truth may give boxes and visib_fract only): -1.
+            px_all = int(_number(info, "px_count_all", info_path, where)) if "px_count_all" in info else -1
+            px_visib = (
+                int(_number(info, "px_count_visib", info_path, where)) if "px_count_visib" in info else -1
+            )
             px_valid = int(info.get("px_count_valid", px_all))
             visib = _number(info, "visib_fract", info_path, where)
             name = f"{im_id:06d}_{gt_id:06d}.png"

@@ -38,6 +38,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--num-overlays", type=int, default=8, help="images to draw with --overlays")
     parser.add_argument(
+        "--renders",
+        type=Path,
+        metavar="OUT",
+        help="write each sampled image beside the render of its ground-truth objects (the models' own "
+        "texture or colours at the ground-truth poses) and their blend, with the agreement per object",
+    )
+    parser.add_argument(
+        "--models",
+        type=Path,
+        help="object models when DIR has none: a BOP models folder, or textured scans (one folder per "
+        "object) converted into BOP models in a temporary folder",
+    )
+    parser.add_argument(
         "--sample", type=int, default=50, help="images per split whose pixels (masks, depth) are checked"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the image sample")
@@ -49,6 +62,8 @@ class CheckConfig:
     root: Path
     splits: tuple[str, ...] | None = None
     overlays_dir: Path | None = None
+    renders_dir: Path | None = None
+    models_dir: Path | None = None
     num_overlays: int = 8
     sample_images: int = 50
     seed: int = 0
@@ -62,6 +77,7 @@ class Report:
     warnings: list[str] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
     overlays: list[Path] = field(default_factory=list)
+    renders: list[str] = field(default_factory=list)  # one line per image: its file and agreement
 
     def problem(self, path: object, message: str) -> None:
         self.problems.append(f"{path}: {message}")
@@ -78,15 +94,20 @@ class Report:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = CheckConfig(
-        root=args.dir,
-        splits=tuple(args.split) if args.split else None,
-        overlays_dir=args.overlays,
-        num_overlays=args.num_overlays,
-        sample_images=args.sample,
-        seed=args.seed,
-    )
-    report = check_dataset(config)
+    from training.synthesis.model_folders import bop_models_folder
+
+    with bop_models_folder(args.models) as models_dir:
+        config = CheckConfig(
+            root=args.dir,
+            splits=tuple(args.split) if args.split else None,
+            overlays_dir=args.overlays,
+            renders_dir=args.renders,
+            models_dir=models_dir,
+            num_overlays=args.num_overlays,
+            sample_images=args.sample,
+            seed=args.seed,
+        )
+        report = check_dataset(config)
     for kind, lines in (("problem", report.problems), ("warning", report.warnings)):
         for line in lines[:MAX_PRINTED]:
             print(f"{kind}: {line}")
@@ -96,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"checked {summary}; {len(report.problems)} problems, {len(report.warnings)} warnings")
     if report.overlays:
         print(f"wrote {len(report.overlays)} overlays to {config.overlays_dir}")
+    for line in report.renders:
+        print(line)
     print("dataset is sound" if report.sound else "dataset has problems")
     return 0 if report.sound else 1
 
@@ -106,8 +129,14 @@ def check_dataset(config: CheckConfig) -> Report:
     from training.bop import BopDataset
 
     report = Report()
-    dataset = BopDataset(config.root)
+    dataset = BopDataset(config.root, None if config.models_dir is None else str(config.models_dir))
     models = _check_models(dataset, report)
+    gt_renderer = None
+    if config.renders_dir is not None:
+        from training.dataset_renders import GroundTruthRenderer
+        from training.synthesis.model_folders import load_bop_models
+
+        gt_renderer = GroundTruthRenderer(load_bop_models(dataset.models_path))
     splits = config.splits or tuple(dataset.splits())
     if not splits:
         report.problem(config.root, "no split folder with scenes (SPLIT/SSSSSS/scene_gt.json)")
@@ -137,6 +166,8 @@ def check_dataset(config: CheckConfig) -> Report:
         sampled = [records[i] for i in sorted(sample)]
         report.count("images with pixels checked", len(sampled))
         _check_pixels(sampled, models, report)
+        if gt_renderer is not None:
+            _write_renders(sampled[: config.num_overlays], gt_renderer, config.renders_dir, report)
         if overlay_budget > 0 and config.overlays_dir is not None:
             for record in sampled[:overlay_budget]:
                 report.overlays.append(draw_overlay(record, models, config.overlays_dir))
@@ -415,7 +446,16 @@ def _check_pixels(records: list[ImageRecord], models: dict[int, ObjectModel], re
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Overlays
+# Overlays and renders
+
+
+def _write_renders(records: list[ImageRecord], renderer: object, out_dir: Path, report: Report) -> None:
+    from training.dataset_renders import write_render_view
+
+    for record in records:
+        path, agreements = write_render_view(record, renderer, out_dir)
+        parts = [f"obj {a.obj_id}: NCC {a.ncc:.2f}, box {a.bbox_offset_px:.0f} px" for a in agreements]
+        report.renders.append(f"render: {path}  " + "; ".join(parts))
 
 
 def draw_overlay(record: ImageRecord, models: dict[int, ObjectModel], out_dir: Path) -> Path:

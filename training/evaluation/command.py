@@ -27,6 +27,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--results", type=Path, help="a BOP result CSV (scene_id,im_id,obj_id,score,R,t,time)"
     )
     parser.add_argument("--data", type=Path, required=True, help="BOP dataset root")
+    parser.add_argument(
+        "--models",
+        type=Path,
+        help="object models when DIR has none: a BOP models folder, or textured scans (one folder per "
+        "object, as `tinypose synth --models` takes them), converted into BOP models in a temporary folder",
+    )
     parser.add_argument("--split", required=True, help="split folder, e.g. test")
     parser.add_argument("--targets", type=Path, help="targets JSON restricting the evaluated instances")
     parser.add_argument("--json", type=Path, help="write the metrics as JSON here")
@@ -48,6 +54,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="with --weights runs/NAME/last.pt: score its EMA weights (best.pt has them at epoch ends only)",
     )
     parser.add_argument("--draw", type=int, default=8, help="images with drawn poses in the report")
+    parser.add_argument(
+        "--served",
+        action="store_true",
+        help="with --onnx: also score the service's default answer (one detection per object above the "
+        "default threshold): precision, recall, and per instance its best detection's score, IoU and ADD-S",
+    )
     parser.add_argument(
         "--error-budget",
         action="store_true",
@@ -77,8 +89,8 @@ def dataset_name(root: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from model.errors import ConfigError
-    from training.evaluation.data import load_depth_mm, load_evaluation_data, renderer_factory
-    from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
+    from training.evaluation.data import load_evaluation_data
+    from training.evaluation.evaluate import EvaluationConfig
 
     if args.ema and args.weights is None:  # before the data loads: fail in a second, not after it
         raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
@@ -86,7 +98,19 @@ def run(args: argparse.Namespace) -> int:
     config = EvaluationConfig(
         symmetric_obj_ids=parse_symmetric(args.symmetric), bop=not args.no_bop, vsd=not args.no_vsd
     )
-    data = load_evaluation_data(args.data, args.split, args.targets)
+    if args.served and args.onnx is None:
+        raise ConfigError("--served scores the service's answer of an engine: give --onnx")
+    from training.synthesis.model_folders import bop_models_folder
+
+    with bop_models_folder(args.models) as models_dir:
+        data = load_evaluation_data(args.data, args.split, args.targets, models_dir=models_dir)
+        return _evaluate(args, data, config)
+
+
+def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
+    from training.evaluation.data import load_depth_mm, renderer_factory
+    from training.evaluation.evaluate import evaluate_predictions
+
     predictions = produce_predictions(args, data)
     factory = renderer_factory() if config.bop and config.vsd else None
     result = evaluate_predictions(
@@ -98,6 +122,16 @@ def run(args: argparse.Namespace) -> int:
 
     names = object_names(data)
     print(report.terminal_table(result, names))
+    if args.served:
+        from training.evaluation.served import format_instances, score_answers, serve_records
+
+        answers = serve_records(args.onnx, data.records)
+        served = score_answers(data.records, data.models, answers)
+        print(format_instances(served.per_instance, names))
+        print(f"served answer at score >= {answers.default_threshold:g}: precision {served.precision:.3f}, "
+              f"recall {served.recall:.3f} ({served.true_positives} of {served.detections} detections "
+              f"right, {served.instances} instances, IoU >= 0.5)")  # fmt: skip
+        summary["served"] = served.to_dict()
     if args.error_budget:
         from training.evaluation.error_budget import error_budget, error_budget_json, format_error_budget
 

@@ -34,13 +34,14 @@ class EvaluationData:
 
 
 def load_evaluation_data(
-    data: str | Path, split: str, targets_path: str | Path | None = None
+    data: str | Path, split: str, targets_path: str | Path | None = None, models_dir: str | Path | None = None
 ) -> EvaluationData:
     """Read a split. `targets_path` restricts AUC and BOP19 to its triples; without it the AUC covers every
-    GT instance and BOP19 uses ROOT/test_targets_bop19.json when present (else bop_toolkit's enumeration)."""
+    GT instance and BOP19 uses ROOT/test_targets_bop19.json when present (else bop_toolkit's enumeration).
+    `models_dir` (a folder inside or outside the root) replaces ROOT/models_eval or ROOT/models."""
     from training.bop import BopDataset, load_targets
 
-    dataset = BopDataset(data)
+    dataset = BopDataset(data, None if models_dir is None else str(models_dir))
     models = dataset.models()
     targets = None
     images = None

@@ -22,6 +22,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="'ycbv' (all 21), 'ycbv:1,5,13', or a folder of PLY/OBJ/STL meshes (default: ycbv)",
     )
     p.add_argument(
+        "--models",
+        default=None,
+        metavar="DIR",
+        help="textured object models: a BOP models folder (models_info.json + obj_NNNNNN.ply with texture "
+        "or vertex colours) or one folder per object holding a scan (e.g. the YCB Google-16k textured.obj); "
+        "--objects ycbv:ID,... picks the annotated ones, the rest appear as unannotated distractors",
+    )
+    p.add_argument(
+        "--appearance",
+        default=None,
+        choices=("auto", "procedural"),
+        help="auto: each model's own texture or vertex colours (procedural where it has none); "
+        "procedural: paint every model with procedural colours",
+    )
+    p.add_argument("--texture-size", type=int, default=None, help="longest texture side kept (default 1024)")
+    p.add_argument(
         "--mesh-units", default=None, choices=("auto", "m", "cm", "mm"), help="units of user meshes"
     )
     p.add_argument("--symmetries", default=None, help="models_info-like JSON with symmetries of user meshes")
@@ -31,6 +47,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None, help="worker processes (each has its own GL context)")
     p.add_argument(
         "--camera", default=None, help="fx,fy,cx,cy,width,height (default: YCB-V's camera, 640x480)"
+    )
+    p.add_argument(
+        "--camera-jitter",
+        type=float,
+        default=None,
+        metavar="F",
+        help="per-image focal change, uniform in [1 - F, 1 + F] (default 0.2; 0 keeps --camera exactly, "
+        "principal point included)",
     )
     p.add_argument("--objects-per-image", default=None, help="MIN,MAX annotated objects per image")
     p.add_argument("--backgrounds", default=None, help="folder of background photos (else procedural only)")
@@ -49,6 +73,9 @@ def config_from_args(args: argparse.Namespace):
     config = preset(args.preset)
     for flag, attr in (
         ("objects", "objects"),
+        ("models", "models_dir"),
+        ("appearance", "appearance"),
+        ("texture_size", "texture_size"),
         ("mesh_units", "mesh_units"),
         ("symmetries", "symmetries_file"),
         ("scenes", "scenes"),
@@ -64,6 +91,12 @@ def config_from_args(args: argparse.Namespace):
         parsed = CameraConfig.parse(args.camera)
         for name in ("fx", "fy", "cx", "cy", "width", "height"):
             setattr(config.camera, name, getattr(parsed, name))
+    if args.camera_jitter is not None:
+        if not 0.0 <= args.camera_jitter < 1.0:
+            raise ConfigError(f"--camera-jitter must lie in [0, 1), got {args.camera_jitter}")
+        config.camera.focal_jitter = args.camera_jitter
+        if args.camera_jitter == 0.0:
+            config.camera.aspect_jitter = config.camera.principal_jitter_px = 0.0
     if args.objects_per_image:
         try:
             lo, hi = (int(x) for x in args.objects_per_image.split(","))
@@ -80,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
 
     config = config_from_args(args)
     summary = generate(config, args.out, overwrite=args.overwrite, progress=not args.no_progress)
+    for note in summary["notes"]:
+        print(f"tinypose synth: {note}")
     print(
         f"tinypose synth: wrote {summary['images']} images to {args.out}/{summary['split']} "
         f"in {summary['seconds']:.1f} s ({summary['images_per_s']:.1f} img/s after "

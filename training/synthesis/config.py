@@ -20,9 +20,9 @@ class CameraConfig:
     cy: float = YCBV_CAMERA[3]
     width: int = YCBV_CAMERA[4]
     height: int = YCBV_CAMERA[5]
-    focal_jitter: float = 0.05  # relative, uniform in [1 - j, 1 + j], same factor-ish for fx and fy
+    focal_jitter: float = 0.2  # relative, uniform in [1 - j, 1 + j]: any calibrated camera, not one
     aspect_jitter: float = 0.005  # extra relative fy/fx change
-    principal_jitter_px: float = 8.0  # uniform shift of cx, cy
+    principal_jitter_px: float = 12.0  # uniform shift of cx, cy
     depth_scale: float = 0.1  # depth PNG value * depth_scale = mm (YCB-V uses 0.1)
 
     @classmethod
@@ -54,9 +54,13 @@ class SceneConfig:
     min_distractors: int = 1
     max_distractors: int = 4
     distractor_size_mm: tuple[float, float] = (30.0, 140.0)
-    occluder_probability: float = (
-        0.35  # per image: a distractor in front of an object, between it and the camera
+    occluder_probability: float = 0.35  # per image: a distractor between an object and the camera
+    tabletop_probability: float = (
+        0.75  # objects resting on a textured table (else floating in front of a backdrop)
     )
+    wall_probability: float = 0.6  # a textured wall behind the table
+    camera_elevation_deg: tuple[float, float] = (15.0, 75.0)  # above the table plane
+    max_model_distractors: int = 3  # unannotated models of the --models folder standing among the objects
 
 
 @dataclass
@@ -69,6 +73,9 @@ class LightingConfig:
     shininess_range: tuple[float, float] = (4.0, 80.0)
     light_colour_jitter: float = 0.15
     light_elevation_deg: tuple[float, float] = (10.0, 85.0)  # angle above the image plane, towards the camera
+    num_lights: tuple[int, int] = (1, 3)
+    point_light_probability: float = 0.6  # each light: a lamp at a position (else a distant light)
+    colour_temperature_k: tuple[float, float] = (2700.0, 7500.0)
 
 
 @dataclass
@@ -81,11 +88,17 @@ class BackgroundConfig:
 
 @dataclass
 class PostConfig:
-    """Sensor effects applied to the final RGB."""
+    """Sensor effects applied to the final RGB (training.synthesis.sensor)."""
 
     noise_std_range: tuple[float, float] = (0.0, 4.0)  # uint8 units
-    blur_probability: float = 0.3
-    jpeg_quality: int = 95
+    blur_probability: float = 0.3  # defocus
+    max_defocus_sigma: float = 1.2
+    motion_blur_probability: float = 0.15
+    max_motion_px: float = 7.0
+    exposure_jitter: float = 0.35  # gain in [1 / (1 + j), 1 + j]
+    white_balance_jitter: float = 0.08
+    gamma_jitter: float = 0.15
+    jpeg_quality_range: tuple[int, int] = (70, 97)
 
 
 @dataclass
@@ -93,6 +106,9 @@ class SynthConfig:
     """Everything `tinypose synth` needs besides the output folder."""
 
     objects: str = "ycbv"  # "ycbv", "ycbv:1,5,13" or a folder of meshes
+    models_dir: str | None = None  # textured models (BOP models folder or scan folders), see model_folders
+    appearance: str = "auto"  # "auto": the models' own texture or colours; "procedural": painted
+    texture_size: int = 1024
     mesh_units: str = "auto"
     symmetries_file: str | None = None  # models_info-like JSON for user meshes
     split: str = "train_synt"
@@ -124,8 +140,15 @@ class SynthConfig:
             raise ConfigError(f"scene.tz_range_mm must be increasing and positive, got {s.tz_range_mm}")
         if self.camera.depth_scale <= 0:
             raise ConfigError(f"camera.depth_scale must be > 0, got {self.camera.depth_scale}")
-        if not 1 <= self.post.jpeg_quality <= 100:
-            raise ConfigError(f"post.jpeg_quality must be 1..100, got {self.post.jpeg_quality}")
+        lo, hi = self.post.jpeg_quality_range
+        if not 1 <= lo <= hi <= 100:
+            raise ConfigError(f"post.jpeg_quality_range must be 1 <= lo <= hi <= 100, got {(lo, hi)}")
+        if self.appearance not in ("auto", "procedural"):
+            raise ConfigError(f"--appearance must be auto or procedural, got {self.appearance!r}")
+        if self.texture_size < 16:
+            raise ConfigError(f"--texture-size must be >= 16, got {self.texture_size}")
+        if self.lighting.num_lights[0] < 0 or self.lighting.num_lights[1] > 4:
+            raise ConfigError(f"lighting.num_lights must lie in 0..4, got {self.lighting.num_lights}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

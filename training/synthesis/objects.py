@@ -98,9 +98,18 @@ class ObjectModel:
     vertices: np.ndarray  # (V, 3) float64 mm
     faces: np.ndarray  # (F, 3) int64
     symmetry: Symmetry = field(default_factory=Symmetry)
-    colors: np.ndarray | None = None  # (V, 3) uint8
+    colors: np.ndarray | None = None  # (V, 3) uint8 sRGB
     normals: np.ndarray | None = None  # (V, 3) float32
-    appearance_style: str = "print"  # "print" (rich, asymmetric marks) or "plain"
+    appearance_style: str = "print"  # procedural look: "print" (rich, asymmetric marks) or "plain"
+    uv: np.ndarray | None = None  # (V, 2) float32 texture coordinates, origin bottom-left (OBJ/PLY)
+    texture: np.ndarray | None = None  # (H, W, 3) uint8 sRGB image, rows top-down
+
+    @property
+    def appearance(self) -> str:
+        """Where the rendered colours come from: "texture", "vertex" (per-vertex colours), or "none" yet."""
+        if self.texture is not None:
+            return "texture"
+        return "vertex" if self.colors is not None else "none"
 
     @property
     def diameter(self) -> float:
@@ -163,12 +172,16 @@ def load_mesh_folder(
     units: str = "auto",
     symmetries_file: str | Path | None = None,
     min_faces: int = 4000,
+    texture_size: int = 1024,
 ) -> list[ObjectModel]:
     """The user's PLY/OBJ/STL meshes, one object per file, ids from `obj_000005.*` names or else 1..N in
-    name order; scaled to mm, moved to the bbox centre. Meshes with fewer than `min_faces` triangles are
-    subdivided (edges up to diameter / 40) so per-vertex colours can carry a pattern. Symmetries come only
-    from `symmetries_file` (a models_info-like JSON); none otherwise."""
+    name order; scaled to mm, moved to the bbox centre. A mesh's own texture or vertex colours are kept;
+    meshes without either and with fewer than `min_faces` triangles are subdivided (edges up to
+    diameter / 40) so procedural per-vertex colours can carry a pattern. Symmetries come only from
+    `symmetries_file` (a models_info-like JSON); none otherwise."""
     import trimesh
+
+    from training.synthesis.model_folders import take_appearance
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -196,9 +209,10 @@ def load_mesh_folder(
         vertices = np.asarray(mesh.vertices, dtype=np.float64) * scale
         vertices -= 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
         faces = np.asarray(mesh.faces, dtype=np.int64)
-        if len(faces) < min_faces:
-            vertices, faces = _subdivide(vertices, faces, diameter(vertices) / 40.0)
         model = ObjectModel(obj_id, path.stem, vertices, faces)
+        take_appearance(model, mesh, path, texture_size)
+        if model.appearance == "none" and len(faces) < min_faces:
+            model.vertices, model.faces = _subdivide(vertices, faces, diameter(vertices) / 40.0)
         if obj_id in sym_table:
             model.symmetry = sym_table[obj_id]
         models.append(model)
@@ -393,41 +407,49 @@ def _clean(x: float) -> float:
 # Writing
 
 
-def write_ply(path: str | Path, model: ObjectModel) -> None:
-    """Binary little-endian PLY with float x y z nx ny nz, uchar red green blue, and `list uchar int` faces:
-    the types bop_toolkit's loader knows."""
+def write_ply(path: str | Path, model: ObjectModel, texture_file: str | None = None) -> None:
+    """Binary little-endian PLY with float x y z nx ny nz, uchar red green blue, `list uchar int` faces and,
+    for a textured model, float texture_u texture_v with a `comment TextureFile NAME`: BOP's model format,
+    the types bop_toolkit's loader knows. The texture image itself is written by the caller."""
     from training.synthesis.renderer import vertex_normals
 
     n_vertices, n_faces = len(model.vertices), len(model.faces)
     normals = model.normals if model.normals is not None else vertex_normals(model.vertices, model.faces)
     colors = model.colors if model.colors is not None else np.full((n_vertices, 3), 180, dtype=np.uint8)
-    vertex = np.empty(
-        n_vertices,
-        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
-        + [("red", "u1"), ("green", "u1"), ("blue", "u1")],
-    )
+    textured = model.uv is not None and texture_file is not None
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+    fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    if textured:
+        fields += [("texture_u", "<f4"), ("texture_v", "<f4")]
+    vertex = np.empty(n_vertices, dtype=fields)
     for i, name in enumerate("xyz"):
         vertex[name] = model.vertices[:, i]
         vertex["n" + name] = normals[:, i]
     for i, name in enumerate(("red", "green", "blue")):
         vertex[name] = colors[:, i]
+    if textured:
+        vertex["texture_u"] = model.uv[:, 0]
+        vertex["texture_v"] = model.uv[:, 1]
     face = np.empty(n_faces, dtype=[("n", "u1"), ("i", "<i4", (3,))])
     face["n"] = 3
     face["i"] = model.faces
-    header = "\n".join(
-        [
-            "ply",
-            "format binary_little_endian 1.0",
-            f"comment {model.name}, mm, BOP model frame, written by tinypose synth",
-            f"element vertex {n_vertices}",
-            *(f"property float {p}" for p in ("x", "y", "z", "nx", "ny", "nz")),
-            *(f"property uchar {p}" for p in ("red", "green", "blue")),
-            f"element face {n_faces}",
-            "property list uchar int vertex_indices",
-            "end_header",
-        ]
-    )
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        f"comment {model.name}, mm, BOP model frame, written by tinypose synth",
+    ]
+    if textured:
+        header.append(f"comment TextureFile {texture_file}")
+    header += [
+        f"element vertex {n_vertices}",
+        *(f"property float {p}" for p in ("x", "y", "z", "nx", "ny", "nz")),
+        *(f"property uchar {p}" for p in ("red", "green", "blue")),
+        *(("property float texture_u", "property float texture_v") if textured else ()),
+        f"element face {n_faces}",
+        "property list uchar int vertex_indices",
+        "end_header",
+    ]
     with open(path, "wb") as f:
-        f.write((header + "\n").encode("ascii"))
+        f.write(("\n".join(header) + "\n").encode("ascii"))
         f.write(vertex.tobytes())
         f.write(face.tobytes())

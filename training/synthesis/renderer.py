@@ -20,6 +20,8 @@ import numpy as np
 NEAR_MM = 10.0
 FAR_MM = 20000.0
 
+MAX_LIGHTS = 4
+
 _VERTEX_SHADER = """
 #version 330
 uniform mat3 u_R;
@@ -29,44 +31,76 @@ uniform mat4 u_proj;
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_color;
+in vec2 in_uv;
 out vec3 v_cam;
 out vec3 v_normal;
 out vec3 v_color;
+out vec2 v_uv;
 void main() {
     vec3 p = u_R * (u_scale * in_pos) + u_t;
     v_cam = p;
     v_normal = u_R * in_normal;
     v_color = in_color;
+    v_uv = in_uv;
     gl_Position = u_proj * vec4(p, 1.0);
 }
 """
 
+# Shading happens in linear light: vertex colours and textures are sRGB-encoded like a photograph, decoded
+# here, lit (Lambert + Blinn-Phong per light, linear light colours) and encoded again for the 8-bit target.
+# The sRGB curve is taken as a pure gamma of 2 (square and square root): within a few grey levels of the
+# exact curve, and several times cheaper than pow() on a CPU rasteriser.
 _FRAGMENT_SHADER = """
 #version 330
-uniform vec3 u_light_dir;      // unit vector from the surface towards the light, camera frame
-uniform vec3 u_light_color;
+#define MAX_LIGHTS 4
+uniform int u_num_lights;
+uniform vec4 u_light[MAX_LIGHTS];        // xyz: direction towards the light (w = 0) or position in mm (w = 1)
+uniform vec3 u_light_color[MAX_LIGHTS];  // linear intensity per channel
 uniform vec3 u_ambient;
 uniform vec3 u_tint;
 uniform float u_diffuse;
 uniform float u_specular;
 uniform float u_shininess;
+uniform float u_exposure;
+uniform bool u_textured;
+uniform vec2 u_uv_scale;
+uniform sampler2D u_texture;
 uniform uint u_instance;
 in vec3 v_cam;
 in vec3 v_normal;
 in vec3 v_color;
+in vec2 v_uv;
 layout(location = 0) out vec4 out_color;
 layout(location = 1) out float out_depth;
 layout(location = 2) out uint out_instance;
+vec3 to_linear(vec3 c) { return c * c; }
+vec3 to_srgb(vec3 c) { return sqrt(clamp(c, 0.0, 1.0)); }
 void main() {
     vec3 n = normalize(v_normal);
     vec3 view = normalize(-v_cam);
     if (dot(n, view) < 0.0) n = -n;   // scans are not always consistently oriented
-    vec3 albedo = v_color * u_tint;
-    float lambert = max(dot(n, u_light_dir), 0.0);
-    vec3 halfway = normalize(u_light_dir + view);
-    float spec = pow(max(dot(n, halfway), 0.0), u_shininess) * step(0.0, lambert);
-    vec3 rgb = albedo * (u_ambient + u_diffuse * lambert * u_light_color) + u_specular * spec * u_light_color;
-    out_color = vec4(clamp(rgb, 0.0, 1.0), 1.0);
+    vec3 albedo = v_color;
+    if (u_textured) {
+        vec2 st = v_uv * u_uv_scale;
+        albedo *= texture(u_texture, vec2(st.x, 1.0 - st.y)).rgb;  // uv origin bottom-left, rows top-down
+    }
+    albedo = to_linear(albedo * u_tint);
+    vec3 rgb = albedo * u_ambient;
+    for (int k = 0; k < u_num_lights; ++k) {
+        vec3 l = u_light[k].xyz;
+        float falloff = 1.0;
+        if (u_light[k].w > 0.5) {
+            vec3 d = l - v_cam;
+            float dist = length(d);
+            l = d / max(dist, 1e-3);
+            falloff = 1.0 / (1.0 + pow(dist / 1000.0, 2.0));  // mild inverse-square beyond one metre
+        }
+        float lambert = max(dot(n, l), 0.0);
+        vec3 halfway = normalize(l + view);
+        float spec = pow(max(dot(n, halfway), 0.0), u_shininess) * step(0.0, lambert);
+        rgb += falloff * u_light_color[k] * (u_diffuse * lambert * albedo + u_specular * spec);
+    }
+    out_color = vec4(to_srgb(u_exposure * rgb), 1.0);
     out_depth = v_cam.z;
     out_instance = u_instance;
 }
@@ -101,19 +135,44 @@ class RenderOutput:
     instance: np.ndarray
 
 
+@dataclass(frozen=True)
+class Light:
+    """One light in the camera frame: a direction towards the light (`point=False`) or a position in mm,
+    with a linear RGB intensity."""
+
+    vector: tuple[float, float, float]
+    color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    point: bool = False
+
+
 @dataclass
 class Shading:
-    """Lighting of one frame; per-instance material values may be given as sequences (one per instance)."""
+    """Lighting of one frame; per-instance material values may be given as sequences (one per instance).
+
+    `lights` (up to MAX_LIGHTS) replaces the single directional `light_dir`/`light_color` when given.
+    `texture` names, per instance, a texture set with `Renderer.set_texture` that replaces the mesh's own
+    (None keeps it); `uv_scale` repeats a texture over large surfaces."""
 
     light_dir: tuple[float, float, float] = (0.0, -0.5, -1.0)
     light_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    lights: list[Light] | None = None
     ambient: tuple[float, float, float] = (0.35, 0.35, 0.35)
+    exposure: float = 1.0
     diffuse: float | list[float] = 0.75
     specular: float | list[float] = 0.15
     shininess: float | list[float] = 24.0
     tint: tuple[float, float, float] | list[tuple[float, float, float]] = (1.0, 1.0, 1.0)
     scale: float | list[float] = 1.0
+    texture: str | None | list[str | None] = None
+    uv_scale: float | list[float] = 1.0
     background: tuple[int, int, int] = (0, 0, 0)
+
+    def light_list(self) -> list[Light]:
+        if self.lights is not None:
+            if len(self.lights) > MAX_LIGHTS:
+                raise ValueError(f"at most {MAX_LIGHTS} lights, got {len(self.lights)}")
+            return list(self.lights)
+        return [Light(tuple(self.light_dir), tuple(self.light_color))]
 
 
 @dataclass
@@ -156,6 +215,8 @@ class _Mesh:
     vao: object
     mask_vao: object
     vertices: np.ndarray  # (V, 3) float32 mm, kept for projected bounding boxes
+    buffers: list = field(default_factory=list)
+    texture: object | None = None  # moderngl.Texture of the mesh's own UV map
 
 
 def gl_context_created() -> bool:
@@ -191,6 +252,7 @@ class Renderer:
         )
         self._mask_fbo = None  # the 3x canvas, made on first use
         self._meshes: dict[int, _Mesh] = {}
+        self._textures: dict[str, object] = {}
 
     # ------------------------------------------------------------------------------------------------
     def add_mesh(
@@ -200,52 +262,107 @@ class Renderer:
         faces: np.ndarray,
         colors: np.ndarray | None = None,
         normals: np.ndarray | None = None,
+        uv: np.ndarray | None = None,
+        texture: np.ndarray | None = None,
     ) -> None:
-        """Upload a triangle mesh; colors (V, 3) uint8 per vertex (grey when None), normals (V, 3)."""
+        """Upload a triangle mesh: colors (V, 3) uint8 sRGB per vertex (grey when None, white when textured),
+        normals (V, 3); `uv` (V, 2) texture coordinates (origin bottom-left, as in OBJ/PLY) for its own
+        `texture` (H, W, 3) uint8 sRGB image, filtered with mipmaps, or for the named textures instances
+        pick per frame."""
         vertices = np.ascontiguousarray(vertices_mm, dtype=np.float32)
         faces = np.ascontiguousarray(faces, dtype=np.int32)
         if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
             raise ValueError(f"mesh {key}: vertices must be (V, 3) and faces (F, 3)")
+        if texture is not None and uv is None:
+            raise ValueError(f"mesh {key}: a texture needs uv coordinates")
         if colors is None:
-            colors = np.full(vertices.shape, 180, dtype=np.uint8)
+            colors = np.full(vertices.shape, 255 if texture is not None else 180, dtype=np.uint8)
         colors = np.ascontiguousarray(colors, dtype=np.uint8)
         if normals is None:
             normals = vertex_normals(vertices, faces)
         normals = np.ascontiguousarray(normals, dtype=np.float32)
+        uv = np.zeros((len(vertices), 2), np.float32) if uv is None else np.ascontiguousarray(uv, np.float32)
+        if uv.shape != (len(vertices), 2):
+            raise ValueError(f"mesh {key}: uv must be (V, 2), got {uv.shape}")
         if key in self._meshes:
             self.release_mesh(key)
         ctx = self.ctx
-        vbo_pos, vbo_nrm = ctx.buffer(vertices.tobytes()), ctx.buffer(normals.tobytes())
-        vbo_col = ctx.buffer(colors.tobytes())
-        ibo = ctx.buffer(faces.tobytes())
+        buffers = [ctx.buffer(a.tobytes()) for a in (vertices, normals, colors, uv, faces)]
+        vbo_pos, vbo_nrm, vbo_col, vbo_uv, ibo = buffers
         vao = ctx.vertex_array(
             self._program,
-            [(vbo_pos, "3f", "in_pos"), (vbo_nrm, "3f", "in_normal"), (vbo_col, "3f1", "in_color")],
+            [
+                (vbo_pos, "3f", "in_pos"),
+                (vbo_nrm, "3f", "in_normal"),
+                (vbo_col, "3f1", "in_color"),
+                (vbo_uv, "2f", "in_uv"),
+            ],
             index_buffer=ibo,
             index_element_size=4,
         )
         mask_vao = ctx.vertex_array(
             self._mask_program, [(vbo_pos, "3f", "in_pos")], index_buffer=ibo, index_element_size=4
         )
-        self._meshes[key] = _Mesh(vao=vao, mask_vao=mask_vao, vertices=vertices)
+        mesh = _Mesh(vao=vao, mask_vao=mask_vao, vertices=vertices, buffers=buffers)
+        if texture is not None:
+            mesh.texture = self._make_texture(texture)
+        self._meshes[key] = mesh
+
+    def set_texture(self, name: str, image: np.ndarray) -> None:
+        """Create or replace a named texture (H, W, 3) uint8 sRGB, repeated beyond [0, 1], for instances
+        that name it in `Shading.texture` (table tops, walls, distractors)."""
+        old = self._textures.get(name)
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        if old is not None and old.size == (image.shape[1], image.shape[0]):
+            old.write(image.tobytes())
+            old.build_mipmaps()
+            return
+        if old is not None:
+            old.release()
+        self._textures[name] = self._make_texture(image)
+
+    def _make_texture(self, image: np.ndarray) -> object:
+        import moderngl
+
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"a texture must be (H, W, 3) uint8, got {image.shape}")
+        texture = self.ctx.texture((image.shape[1], image.shape[0]), 3, image.tobytes(), alignment=1)
+        texture.repeat_x = texture.repeat_y = True
+        texture.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+        texture.build_mipmaps()
+        return texture
 
     def release_mesh(self, key: int) -> None:
         mesh = self._meshes.pop(key)
         mesh.vao.release()
         mesh.mask_vao.release()
+        for buffer in mesh.buffers:
+            buffer.release()
+        if mesh.texture is not None:
+            mesh.texture.release()
 
     def has_mesh(self, key: int) -> bool:
         return key in self._meshes
 
     # ------------------------------------------------------------------------------------------------
     def render(
-        self, instances: list[tuple[int, np.ndarray, np.ndarray]], K: np.ndarray, **shading: object
+        self,
+        instances: list[tuple[int, np.ndarray, np.ndarray]],
+        K: np.ndarray,
+        instance_ids: list[int] | None = None,
+        **shading: object,
     ) -> RenderOutput:
-        """Render instances (mesh key, R model->camera, t mm); Shading fields may be given as keywords."""
+        """Render instances (mesh key, R model->camera, t mm); Shading fields may be given as keywords.
+
+        Instance i writes `instance_ids[i]` (default i + 1) into the instance buffer; 0 is nothing."""
         if len(instances) > 65534:
             raise ValueError("at most 65534 instances per frame")
         look = Shading(**shading)
         n = len(instances)
+        ids = list(range(1, n + 1)) if instance_ids is None else [int(i) for i in instance_ids]
+        if len(ids) != n:
+            raise ValueError(f"{len(ids)} instance ids for {n} instances")
         self._fbo.use()
         # Clear to zero: glClear's colour goes to every attachment, and depth and instance must be 0 there.
         self._fbo.clear(depth=1.0)
@@ -253,11 +370,28 @@ class Renderer:
         prog["u_proj"].write(
             _column_major(projection_from_intrinsics(K, self.width, self.height, self.pixel_offset))
         )
-        light = np.asarray(look.light_dir, dtype=np.float64)
-        prog["u_light_dir"].value = tuple(light / max(np.linalg.norm(light), 1e-12))
-        prog["u_light_color"].value = tuple(float(c) for c in look.light_color)
+        lights = look.light_list()
+        packed = np.zeros((MAX_LIGHTS, 4), np.float32)
+        colours = np.zeros((MAX_LIGHTS, 3), np.float32)
+        for k, light in enumerate(lights):
+            v = np.asarray(light.vector, dtype=np.float64)
+            packed[k, :3] = v if light.point else v / max(np.linalg.norm(v), 1e-12)
+            packed[k, 3] = 1.0 if light.point else 0.0
+            colours[k] = light.color
+        prog["u_num_lights"].value = len(lights)
+        prog["u_light"].write(packed.tobytes())
+        prog["u_light_color"].write(colours.tobytes())
         prog["u_ambient"].value = tuple(float(c) for c in look.ambient)
+        prog["u_exposure"].value = float(look.exposure)
+        prog["u_texture"].value = 0
         for i, (key, R, t) in enumerate(instances):
+            mesh = self._meshes[key]
+            name = _per_instance_item(look.texture, i, n)
+            texture = self._textures[name] if name is not None else mesh.texture
+            prog["u_textured"].value = texture is not None
+            if texture is not None:
+                texture.use(location=0)
+            prog["u_uv_scale"].value = (float(_per_instance(look.uv_scale, i, n)),) * 2
             prog["u_R"].write(_column_major(np.asarray(R, dtype=np.float64)))
             prog["u_t"].value = tuple(float(v) for v in np.asarray(t, dtype=np.float64).reshape(3))
             prog["u_scale"].value = float(_per_instance(look.scale, i, n))
@@ -265,8 +399,8 @@ class Renderer:
             prog["u_specular"].value = float(_per_instance(look.specular, i, n))
             prog["u_shininess"].value = float(_per_instance(look.shininess, i, n))
             prog["u_tint"].value = tuple(float(c) for c in _per_instance_vec(look.tint, i, n))
-            prog["u_instance"].value = i + 1
-            self._meshes[key].vao.render()
+            prog["u_instance"].value = ids[i]
+            mesh.vao.render()
         h, w = self.height, self.width
         rgb = np.frombuffer(self._fbo.read(components=3, attachment=0, dtype="f1"), dtype=np.uint8)
         depth = np.frombuffer(self._fbo.read(components=1, attachment=1, dtype="f4"), dtype=np.float32)
@@ -396,6 +530,14 @@ def _per_instance(value: float | list[float], i: int, n: int) -> float:
             raise ValueError(f"per-instance shading list has {len(value)} entries for {n} instances")
         return float(value[i])
     return float(value)
+
+
+def _per_instance_item(value: object, i: int, n: int) -> object:
+    if isinstance(value, list | tuple):
+        if len(value) != n:
+            raise ValueError(f"per-instance list has {len(value)} entries for {n} instances")
+        return value[i]
+    return value
 
 
 def _per_instance_vec(value: object, i: int, n: int) -> tuple[float, float, float]:

@@ -8,19 +8,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from training.synthesis.config import BackgroundConfig, SynthConfig
+from training.synthesis import tabletop
+from training.synthesis.backgrounds import background_files, photo_crop, procedural_background
+from training.synthesis.config import SynthConfig
 from training.synthesis.objects import ObjectModel
+from training.synthesis.renderer import Light
+from training.synthesis.sensor import SensorEffects
+from training.synthesis.surfaces import SurfacePool
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp")
+PLANE_KEY = -1000  # the unit quad of table tops and walls
 
 
 @dataclass
 class Instance:
-    key: int  # renderer mesh key: obj_id for objects, negative for distractors
+    key: int  # renderer mesh key: obj_id for objects, negative for distractor shapes and scenery
     R: np.ndarray
     t: np.ndarray  # mm
     scale: float = 1.0
@@ -28,24 +32,25 @@ class Instance:
     diffuse: float = 0.75
     specular: float = 0.15
     shininess: float = 24.0
+    texture: str | None = None  # a per-frame surface texture (Frame.textures) instead of the mesh's own
+    uv_scale: float = 1.0
 
 
 @dataclass
 class Frame:
     K: np.ndarray
     objects: list[Instance]  # annotated, in gt_id order
-    distractors: list[Instance]
-    light_dir: tuple[float, float, float]
-    light_color: tuple[float, float, float]
+    distractors: list[Instance]  # not annotated: unannotated models, shapes, occluders
+    lights: list[Light]
     ambient: tuple[float, float, float]
-    background: np.ndarray  # (H, W, 3) uint8 RGB
-    noise_std: float = 0.0
-    blur_sigma: float = 0.0
-    extras: dict = field(default_factory=dict)
+    background: np.ndarray  # (H, W, 3) uint8 RGB, where nothing was rendered
+    sensor: SensorEffects = field(default_factory=SensorEffects)
+    scenery: list[Instance] = field(default_factory=list)  # table top and walls
+    textures: dict[str, np.ndarray] = field(default_factory=dict)  # surface textures named by instances
 
     @property
     def instances(self) -> list[Instance]:
-        return self.objects + self.distractors
+        return self.objects + self.distractors + self.scenery
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -61,8 +66,9 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     )
 
 
-def distractor_meshes() -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Unit-size shapes (about 1 mm across, scaled per instance): boxes, a sphere, cylinders, a torus."""
+def distractor_meshes() -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Unit-size shapes (about 1 mm across, scaled per instance): boxes, a sphere, cylinders, a torus, each
+    (vertices, faces, uv) with spherical texture coordinates for the per-frame surface textures."""
     import trimesh
 
     shapes = [
@@ -75,75 +81,213 @@ def distractor_meshes() -> dict[int, tuple[np.ndarray, np.ndarray]]:
         trimesh.creation.capsule(height=0.6, radius=0.2, count=(12, 12)),
         trimesh.creation.torus(major_radius=0.35, minor_radius=0.12, major_sections=24, minor_sections=12),
     ]
-    return {-(i + 1): (np.asarray(m.vertices), np.asarray(m.faces)) for i, m in enumerate(shapes)}
+    out = {}
+    for i, mesh in enumerate(shapes):
+        v = np.asarray(mesh.vertices)
+        uv = np.stack([np.arctan2(v[:, 1], v[:, 0]) / (2 * math.pi) + 0.5, v[:, 2] + 0.5], axis=1)
+        out[-(i + 1)] = (v, np.asarray(mesh.faces), uv)
+    return out
+
+
+def plane_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit quad [-0.5, 0.5]^2 in z = 0 with uv in [0, 1]^2 (scaled per instance into tables, walls)."""
+    v = np.array([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]])
+    return v, np.array([[0, 1, 2], [0, 2, 3]]), v[:, :2] + 0.5
 
 
 class SceneSampler:
-    """Draws frames for a fixed set of object models under a SynthConfig."""
+    """Draws frames for a fixed set of object models (and unannotated distractor models) under a SynthConfig.
 
-    def __init__(self, config: SynthConfig, models: list[ObjectModel]) -> None:
+    A frame is a tabletop scene (`scene.tabletop_probability`: objects resting on a textured table, maybe a
+    wall behind, the camera above at a robot's or a person's elevation) or objects floating at random poses
+    in front of a backdrop; distractor shapes, occluders, several lights and the sensor's effects in both."""
+
+    def __init__(
+        self,
+        config: SynthConfig,
+        models: list[ObjectModel],
+        distractor_models: list[ObjectModel] | None = None,
+        stable: dict[int, tabletop.StablePoses] | None = None,
+    ) -> None:
         self.config = config
         self.models = models
-        self.radius = {m.obj_id: 0.5 * m.diameter for m in models}
+        self.distractor_models = list(distractor_models or [])
+        every = self.models + self.distractor_models
+        self.radius = {m.obj_id: 0.5 * m.diameter for m in every}
         self.distractor_keys = sorted(distractor_meshes_keys())
-        self.backgrounds = _background_files(config.background)
+        self.backgrounds = background_files(config.background)
+        self.surfaces = SurfacePool(
+            self.backgrounds, [m.texture for m in self.distractor_models if m.texture is not None]
+        )
+        self._stable: dict[int, tabletop.StablePoses] = dict(stable or {})
+
+    def stable(self, model: ObjectModel) -> tabletop.StablePoses:
+        """The model's rest poses, computed on first use (pass `stable` to share them between workers)."""
+        if model.obj_id not in self._stable:
+            self._stable[model.obj_id] = tabletop.stable_poses(model.vertices, model.faces)
+        return self._stable[model.obj_id]
 
     def sample(self, rng: np.random.Generator) -> Frame:
         cfg = self.config
-        cam, sc, light = cfg.camera, cfg.scene, cfg.lighting
-        w, h = cam.width, cam.height
+        sc = cfg.scene
+        w, h = cfg.camera.width, cfg.camera.height
         K = self._intrinsics(rng)
-        n_max = sc.max_objects if sc.allow_repeats else min(sc.max_objects, len(self.models))
-        n = int(rng.integers(min(sc.min_objects, n_max), n_max + 1))
-        if sc.allow_repeats:
-            chosen = [self.models[int(i)] for i in rng.integers(0, len(self.models), size=n)]
+        chosen = self._choose(rng, self.models, sc.min_objects, sc.max_objects, sc.allow_repeats)
+        n_extra = int(rng.integers(0, sc.max_model_distractors + 1)) if self.distractor_models else 0
+        extra = self._choose(rng, self.distractor_models, 0, n_extra, False)
+        if rng.random() < sc.tabletop_probability:
+            objects, distractors, scenery, lights = self._tabletop(rng, K, w, h, chosen, extra)
         else:
-            chosen = [self.models[int(i)] for i in rng.permutation(len(self.models))[:n]]
+            objects, distractors, lights = self._floating(rng, K, w, h, chosen, extra)
+            scenery = []
+        used = sorted({i.texture for i in distractors + scenery if i.texture is not None})
+        textures = {name: self.surfaces.draw(rng, 512 if name in ("table", "wall") else 256) for name in used}
+        light = cfg.lighting
+        ambient = rng.uniform(*light.ambient_range) * (1.0 + 0.1 * rng.uniform(-1, 1, size=3))
+        return Frame(
+            K=K,
+            objects=objects,
+            distractors=distractors,
+            lights=lights,
+            ambient=tuple(float(a) for a in ambient**2),  # linear light, like the shader
+            background=self._background(rng, w, h),
+            sensor=SensorEffects.draw(rng, cfg.post),
+            scenery=scenery,
+            textures=textures,
+        )
+
+    # --------------------------------------------------------------------------------------------------
+    def _choose(
+        self, rng: np.random.Generator, pool: list[ObjectModel], lo: int, hi: int, repeats: bool
+    ) -> list[ObjectModel]:
+        if not pool or hi <= 0:
+            return []
+        n_max = hi if repeats else min(hi, len(pool))
+        n = int(rng.integers(min(lo, n_max), n_max + 1))
+        if repeats:
+            return [pool[int(i)] for i in rng.integers(0, len(pool), size=n)]
+        return [pool[int(i)] for i in rng.permutation(len(pool))[:n]]
+
+    def _tabletop(
+        self,
+        rng: np.random.Generator,
+        K: np.ndarray,
+        w: int,
+        h: int,
+        chosen: list[ObjectModel],
+        extra: list[ObjectModel],
+    ) -> tuple[list[Instance], list[Instance], list[Instance], list[Light]]:
+        sc = self.config.scene
+        lo, hi = sc.tz_range_mm
+        view = tabletop.sample_view(rng, sc.camera_elevation_deg, (lo, hi))
+        everyone = chosen + extra
+        poses = tabletop.place_objects(
+            rng, [self.stable(m) for m in everyone], view, K, w, h, sc.centre_margin
+        )
+        objects, distractors = [], []
+        for i, (model, pose) in enumerate(zip(everyone, poses, strict=True)):
+            if pose is None:
+                continue
+            instance = Instance(model.obj_id, pose[0], pose[1], **self._material(rng))
+            (objects if i < len(chosen) else distractors).append(instance)
+        if not objects:  # nothing found a free place: fall back to a floating scene
+            objects, floating_distractors, _ = self._floating(rng, K, w, h, chosen, [])
+            distractors += floating_distractors
+        placed = [(o.t, self.radius[o.key]) for o in objects + distractors]
+        distractors += self._shapes(rng, K, w, h, placed, objects)
+        size = 6.0 * view.distance_mm
+        R_table, t_table = tabletop.plane_pose(view, "up", angle=rng.uniform(0, 2 * math.pi))
+        tile = rng.uniform(150.0, 900.0)
+        scenery = [Instance(PLANE_KEY, R_table, t_table, scale=size, texture="table", uv_scale=size / tile,
+                            **self._material(rng, matte=True))]  # fmt: skip
+        if rng.random() < sc.wall_probability:
+            offset = rng.uniform(0.3, 1.5) * view.distance_mm
+            R_wall, t_wall = tabletop.plane_pose(
+                view, "wall", offset, angle=rng.uniform(-0.5, 0.5), lift_mm=0.5 * size - 1.0
+            )
+            wall_tile = rng.uniform(300.0, 2000.0)
+            wall = Instance(PLANE_KEY, R_wall, t_wall, scale=size, texture="wall", uv_scale=size / wall_tile,
+                            **self._material(rng, matte=True))  # fmt: skip
+            scenery.append(wall)
+        lights = self._lights(rng, up=view.R @ np.array([0.0, 0.0, 1.0]), centre=view.t)
+        return objects, distractors, scenery, lights
+
+    def _floating(
+        self,
+        rng: np.random.Generator,
+        K: np.ndarray,
+        w: int,
+        h: int,
+        chosen: list[ObjectModel],
+        extra: list[ObjectModel],
+    ) -> tuple[list[Instance], list[Instance], list[Light]]:
+        sc = self.config.scene
         placed: list[tuple[np.ndarray, float]] = []
-        objects = []
-        for model in chosen:
+        objects, distractors = [], []
+        for i, model in enumerate(chosen + extra):
             radius = self.radius[model.obj_id]
             t = self._free_position(rng, K, w, h, radius, placed, sc.tz_range_mm)
             placed.append((t, radius))
-            objects.append(Instance(model.obj_id, random_rotation(rng), t, **self._material(rng)))
-        distractors = []
+            instance = Instance(model.obj_id, random_rotation(rng), t, **self._material(rng))
+            (objects if i < len(chosen) else distractors).append(instance)
+        distractors += self._shapes(rng, K, w, h, placed, objects)
+        centre = np.array([0.0, 0.0, 0.5 * sum(sc.tz_range_mm)])
+        return objects, distractors, self._lights(rng, up=np.array([0.0, -1.0, 0.0]), centre=centre)
+
+    def _shapes(
+        self,
+        rng: np.random.Generator,
+        K: np.ndarray,
+        w: int,
+        h: int,
+        placed: list[tuple[np.ndarray, float]],
+        objects: list[Instance],
+    ) -> list[Instance]:
+        """Distractor shapes at free places, and maybe an occluder between an object and the camera."""
+        sc = self.config.scene
+        out = []
         for _ in range(int(rng.integers(sc.min_distractors, sc.max_distractors + 1))):
             size = rng.uniform(*sc.distractor_size_mm)
             lo, hi = sc.tz_range_mm
             t = self._free_position(rng, K, w, h, 0.5 * size, placed, (0.8 * lo, 1.2 * hi), margin=-0.1)
             placed.append((t, 0.5 * size))
-            distractors.append(self._distractor(rng, t, size))
+            out.append(self._distractor(rng, t, size))
         if objects and rng.random() < sc.occluder_probability:
             target = objects[int(rng.integers(len(objects)))]
             r = self.radius[target.key]
             frac = rng.uniform(0.55, 0.85)
             lateral = rng.uniform(-0.8, 0.8, size=2) * r
             t = target.t * frac + np.array([lateral[0], lateral[1], 0.0])
-            distractors.append(self._distractor(rng, t, rng.uniform(0.4, 0.9) * 2 * r * frac))
-        elevation = math.radians(rng.uniform(*light.light_elevation_deg))
-        azimuth = rng.uniform(0, 2 * math.pi)
-        # From the surface towards the light, camera frame (z forward): the light is on the camera side.
-        light_dir = (
-            math.cos(elevation) * math.cos(azimuth),
-            math.cos(elevation) * math.sin(azimuth),
-            -math.sin(elevation),
-        )
-        colour = 1.0 + rng.uniform(-light.light_colour_jitter, light.light_colour_jitter, size=3)
-        ambient = rng.uniform(*light.ambient_range) * (1.0 + 0.1 * rng.uniform(-1, 1, size=3))
-        post = cfg.post
-        return Frame(
-            K=K,
-            objects=objects,
-            distractors=distractors,
-            light_dir=light_dir,
-            light_color=tuple(float(c) for c in colour),
-            ambient=tuple(float(a) for a in ambient),
-            background=self._background(rng, w, h),
-            noise_std=float(rng.uniform(*post.noise_std_range)),
-            blur_sigma=float(rng.uniform(0.4, 1.0)) if rng.random() < post.blur_probability else 0.0,
-        )
+            out.append(self._distractor(rng, t, rng.uniform(0.4, 0.9) * 2 * r * frac))
+        return out
 
-    # --------------------------------------------------------------------------------------------------
+    def _lights(self, rng: np.random.Generator, up: np.ndarray, centre: np.ndarray) -> list[Light]:
+        """Lamps above the scene and distant lights from the camera's side, colour temperatures drawn."""
+        light = self.config.lighting
+        lights = []
+        for _ in range(int(rng.integers(light.num_lights[0], light.num_lights[1] + 1))):
+            colour = kelvin_to_rgb(rng.uniform(*light.colour_temperature_k))
+            colour = colour * (1.0 + rng.uniform(-light.light_colour_jitter, light.light_colour_jitter, 3))
+            intensity = rng.uniform(*light.diffuse_range) * 1.4
+            if rng.random() < light.point_light_probability:
+                # A lamp 0.5-2 m above the scene centre, offset sideways by up to 1.5 m.
+                lateral = rng.normal(size=3)
+                lateral -= (lateral @ up) * up
+                position = (
+                    centre + rng.uniform(500.0, 2000.0) * up + rng.uniform(0.0, 1500.0) * _unit(lateral)
+                )
+                lights.append(Light(tuple(position), tuple(intensity * 1.5 * colour), point=True))
+            else:
+                elevation = math.radians(rng.uniform(*light.light_elevation_deg))
+                azimuth = rng.uniform(0, 2 * math.pi)
+                direction = (
+                    math.cos(elevation) * math.cos(azimuth),
+                    math.cos(elevation) * math.sin(azimuth),
+                    -math.sin(elevation),
+                )
+                lights.append(Light(direction, tuple(intensity * colour)))
+        return lights
+
     def _intrinsics(self, rng: np.random.Generator) -> np.ndarray:
         cam = self.config.camera
         f = 1.0 + rng.uniform(-cam.focal_jitter, cam.focal_jitter)
@@ -180,97 +324,63 @@ class SceneSampler:
                 best, best_score = t, score
         return best
 
-    def _material(self, rng: np.random.Generator) -> dict:
+    def _material(self, rng: np.random.Generator, matte: bool = False) -> dict:
         light = self.config.lighting
+        specular = float(rng.uniform(*light.specular_range)) * (0.3 if matte else 1.0)
         return {
             "diffuse": float(rng.uniform(*light.diffuse_range)),
-            "specular": float(rng.uniform(*light.specular_range)),
+            "specular": specular,
             "shininess": float(rng.uniform(*light.shininess_range)),
         }
 
     def _distractor(self, rng: np.random.Generator, t: np.ndarray, size: float) -> Instance:
         key = self.distractor_keys[int(rng.integers(len(self.distractor_keys)))]
-        tint = tuple(float(c) for c in rng.uniform(0.1, 1.0, size=3))
-        return Instance(key, random_rotation(rng), t, scale=float(size), tint=tint, **self._material(rng))
+        textured = rng.random() < 0.7
+        tint = (1.0, 1.0, 1.0) if textured else tuple(float(c) for c in rng.uniform(0.1, 1.0, size=3))
+        texture = f"shape{int(rng.integers(4))}" if textured else None
+        return Instance(
+            key, random_rotation(rng), t, scale=float(size), tint=tint, texture=texture, **self._material(rng)
+        )
 
     def _background(self, rng: np.random.Generator, w: int, h: int) -> np.ndarray:
+        """A photo crop (`--backgrounds`), a surface texture (wood, tiles, texture-map crops) or a
+        procedural backdrop, behind whatever the table and walls leave uncovered."""
+        import cv2
+
         cfg = self.config.background
         if self.backgrounds and rng.random() < cfg.image_probability:
-            return _photo_background(rng, self.backgrounds, w, h)
+            return photo_crop(rng, self.backgrounds, w, h)
+        if rng.random() < 0.5:
+            surface = self.surfaces.draw(rng, 256)
+            return np.ascontiguousarray(cv2.resize(surface, (w, h), interpolation=cv2.INTER_LINEAR))
         return procedural_background(rng, w, h)
+
+
+# Approximate sRGB colour of a black body (normalised to a maximum of 1) at a few temperatures.
+_KELVIN_TABLE = np.array(
+    [
+        [2000.0, 1.0, 0.54, 0.05],
+        [3000.0, 1.0, 0.71, 0.42],
+        [4000.0, 1.0, 0.82, 0.64],
+        [5000.0, 1.0, 0.89, 0.81],
+        [6500.0, 1.0, 0.98, 0.99],
+        [8000.0, 0.89, 0.91, 1.0],
+        [10000.0, 0.80, 0.86, 1.0],
+    ]
+)
+
+
+def kelvin_to_rgb(kelvin: float) -> np.ndarray:
+    """Linear RGB of a light of colour temperature `kelvin`, mean 1 (so intensity stays separate)."""
+    srgb = np.array([np.interp(kelvin, _KELVIN_TABLE[:, 0], _KELVIN_TABLE[:, c]) for c in (1, 2, 3)])
+    linear = srgb**2
+    return linear / linear.mean()
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-12 else np.array([1.0, 0.0, 0.0])
 
 
 def distractor_meshes_keys() -> list[int]:
     return [-(i + 1) for i in range(8)]
-
-
-def _background_files(cfg: BackgroundConfig) -> list[Path]:
-    if not cfg.image_dir:
-        return []
-    from model.errors import DatasetError
-
-    folder = Path(cfg.image_dir)
-    if not folder.is_dir():
-        raise DatasetError(folder, "background folder does not exist", field="--backgrounds")
-    files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not files:
-        raise DatasetError(folder, "no jpg/png images in the background folder", field="--backgrounds")
-    return files
-
-
-def _photo_background(rng: np.random.Generator, files: list[Path], w: int, h: int) -> np.ndarray:
-    import cv2
-
-    from model.errors import DatasetError
-
-    path = files[int(rng.integers(len(files)))]
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DatasetError(path, "cannot decode background image")
-    ih, iw = image.shape[:2]
-    scale = rng.uniform(0.5, 1.0)
-    cw = max(8, min(iw, int(round(scale * min(iw, ih * w / h)))))
-    ch = max(8, min(ih, int(round(cw * h / w))))
-    x0 = int(rng.integers(0, iw - cw + 1))
-    y0 = int(rng.integers(0, ih - ch + 1))
-    crop = cv2.resize(image[y0 : y0 + ch, x0 : x0 + cw], (w, h), interpolation=cv2.INTER_AREA)
-    return np.ascontiguousarray(crop[:, :, ::-1])
-
-
-def procedural_background(rng: np.random.Generator, w: int, h: int) -> np.ndarray:
-    """A cheap random backdrop: smooth colour fields, random shapes or stripes, drawn at low resolution."""
-    import cv2
-
-    sw, sh = max(8, w // 4), max(8, h // 4)
-    kind = int(rng.integers(3))
-    if kind == 0:  # smooth colour field
-        grid = rng.integers(0, 256, size=(int(rng.integers(2, 7)), int(rng.integers(2, 7)), 3)).astype(
-            np.uint8
-        )
-        small = cv2.resize(grid, (sw, sh), interpolation=cv2.INTER_CUBIC)
-    elif kind == 1:  # clutter of shapes
-        small = np.empty((sh, sw, 3), dtype=np.uint8)
-        small[:] = rng.integers(0, 256, size=3)
-        for _ in range(int(rng.integers(5, 25))):
-            colour = tuple(int(c) for c in rng.integers(0, 256, size=3))
-            x, y = int(rng.integers(0, sw)), int(rng.integers(0, sh))
-            size = int(rng.integers(2, max(3, sw // 3)))
-            shape = int(rng.integers(3))
-            if shape == 0:
-                cv2.rectangle(small, (x, y), (x + size, y + int(rng.integers(2, size + 2))), colour, -1)
-            elif shape == 1:
-                cv2.circle(small, (x, y), size // 2 + 1, colour, -1)
-            else:
-                x2, y2 = int(rng.integers(0, sw)), int(rng.integers(0, sh))
-                cv2.line(small, (x, y), (x2, y2), colour, int(rng.integers(1, 4)))
-    else:  # stripes / checker
-        period = rng.uniform(3, 20)
-        angle = rng.uniform(0, math.pi)
-        yy, xx = np.mgrid[0:sh, 0:sw].astype(np.float32)
-        phase = (xx * math.cos(angle) + yy * math.sin(angle)) / period
-        pattern = (np.floor(phase) % 2).astype(bool)
-        if rng.random() < 0.5:
-            pattern ^= (np.floor((-xx * math.sin(angle) + yy * math.cos(angle)) / period) % 2).astype(bool)
-        a, b = rng.integers(0, 256, size=(2, 3)).astype(np.uint8)
-        small = np.where(pattern[:, :, None], a, b).astype(np.uint8)
-    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)

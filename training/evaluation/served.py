@@ -1,0 +1,194 @@
+"""What a user of the service gets: the served answer of each image, scored as detections and as poses.
+
+The pose metrics (`evaluate.py`) score every (query, class) pair the network ranks, as the AUC protocol
+wants. A user sees something else: the service's answer at its default options, one detection per object,
+above a score threshold. This module runs exactly that pipeline (`service.pipeline.LocalPredictor` on the
+JPEG/PNG bytes) and reports
+- precision and recall of the answer's detections at the served threshold (a detection is right when its
+  box overlaps a not yet matched instance of the same object with IoU >= 0.5; greedy in score order), and
+- per ground-truth instance: its best detection at any score (same object, largest IoU), that detection's
+  score, IoU and ADD-S, also as a fraction of the object's diameter.
+The answers are served once at threshold 0 and thresholded here: the service's per-query label choice and
+its duplicate suppression decide each detection from higher-scoring ones only, so thresholding afterwards
+gives exactly the answer served at that threshold.
+Only objects the engine knows count as ground truth.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.evaluation.evaluate import adds_distance
+
+IOU_MATCH = 0.5
+
+
+@dataclass(frozen=True)
+class ServedDetection:
+    obj_id: int
+    score: float
+    box_xyxy: np.ndarray  # original pixels
+    R: np.ndarray
+    t_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class InstanceReport:
+    """One ground-truth instance against the served answer."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    visib_fract: float
+    score: float | None  # of its best detection (None: no detection of that object)
+    iou: float
+    adds_m: float  # inf without a detection
+    diameter_m: float
+
+    @property
+    def found(self) -> bool:
+        return self.score is not None and self.iou >= IOU_MATCH
+
+    @property
+    def adds_over_diameter(self) -> float:
+        return self.adds_m / self.diameter_m
+
+
+@dataclass(frozen=True)
+class ServedScores:
+    precision: float
+    recall: float
+    detections: int
+    true_positives: int
+    instances: int
+    per_instance: list[InstanceReport]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "precision": self.precision,
+            "recall": self.recall,
+            "detections": self.detections,
+            "true_positives": self.true_positives,
+            "instances": self.instances,
+        }
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two xyxy boxes."""
+    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = w * h
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def xywh_to_xyxy(box: Sequence[int]) -> np.ndarray:
+    """BOP's [x, y, w, h] (w = xmax - xmin) as a continuous xyxy box covering the pixels."""
+    x, y, w, h = (float(v) for v in box)
+    return np.array([x, y, x + w + 1.0, y + h + 1.0])
+
+
+@dataclass(frozen=True)
+class ServedAnswers:
+    """Each record's answer at threshold 0, the engine's objects and its default threshold."""
+
+    answers: list[list[ServedDetection]]
+    obj_ids: tuple[int, ...]
+    default_threshold: float
+
+
+def serve_records(engine_path: str | Path, records: Sequence[Any], **options: Any) -> ServedAnswers:
+    """The service's answer (default options, threshold 0 unless given) for each record's image file,
+    through the service's own pipeline."""
+    from service.engine import load_engine
+    from service.pipeline import LocalPredictor, PredictOptions
+
+    local = LocalPredictor(load_engine(engine_path, ["CPUExecutionProvider"], spin=False))
+    meta = local.engine.metadata
+    if meta.obj_ids is None:
+        raise ValueError(f"{engine_path}: the engine's metadata names no BOP object ids")
+    default_threshold = PredictOptions().score_threshold
+    options = PredictOptions(**{"score_threshold": 0.0, **options})
+    answers = []
+    for record in records:
+        response = local.predict(record.rgb_path.read_bytes(), record.K, options)
+        answers.append([
+            ServedDetection(int(d.obj_id), float(d.score), np.asarray(d.box_xyxy, dtype=np.float64),
+                            np.asarray(d.rotation, dtype=np.float64), np.asarray(d.translation_m))
+            for d in response.detections
+        ])  # fmt: skip
+    return ServedAnswers(answers, tuple(meta.obj_ids), default_threshold)
+
+
+def score_answers(
+    records: Sequence[Any], models: dict[int, Any], served: ServedAnswers, threshold: float | None = None
+) -> ServedScores:
+    """Precision and recall at `threshold` (default: the served one) with IoU >= 0.5 against the visible
+    box, and the per-instance report (best detection at any score)."""
+    threshold = served.default_threshold if threshold is None else threshold
+    known = set(served.obj_ids)
+    true_positives = detections = instances = 0
+    per_instance = []
+    for record, answer in zip(records, served.answers, strict=True):
+        truth = [
+            (i, xywh_to_xyxy(i.bbox_visib))
+            for i in record.instances
+            if i.bbox_visib[2] >= 0 and i.obj_id in known
+        ]
+        instances += len(truth)
+        kept = [d for d in answer if d.score >= threshold]
+        detections += len(kept)
+        matched: set[int] = set()
+        for det in sorted(kept, key=lambda d: -d.score):
+            candidates = [
+                (box_iou(det.box_xyxy, box), k)
+                for k, (inst, box) in enumerate(truth)
+                if inst.obj_id == det.obj_id and k not in matched
+            ]
+            best = max(candidates, default=(0.0, -1))
+            if best[0] >= IOU_MATCH:
+                matched.add(best[1])
+                true_positives += 1
+        for inst, box in truth:
+            model = models[inst.obj_id]
+            mine = [(box_iou(d.box_xyxy, box), d) for d in answer if d.obj_id == inst.obj_id]
+            iou, det = max(mine, key=lambda p: (p[0], p[1].score), default=(0.0, None))
+            adds = (
+                float("inf")
+                if det is None
+                else adds_distance(model.points_m, det.R, det.t_m, inst.R, inst.t_m)
+            )
+            per_instance.append(
+                InstanceReport(record.scene_id, record.im_id, inst.obj_id, float(inst.visib_fract),
+                               None if det is None else det.score, iou, adds, float(model.diameter_m))
+            )  # fmt: skip
+    return ServedScores(
+        precision=true_positives / detections if detections else 1.0,
+        recall=true_positives / instances if instances else 1.0,
+        detections=detections,
+        true_positives=true_positives,
+        instances=instances,
+        per_instance=per_instance,
+    )
+
+
+def format_instances(reports: Sequence[InstanceReport], names: dict[int, str]) -> str:
+    """A table, one ground-truth instance a row."""
+    lines = [
+        f"{'image':>12}  {'object':<24} {'visible':>7} {'score':>6} {'IoU':>5} {'ADD-S mm':>9} "
+        f"{'of diam.':>8}",
+    ]
+    for r in reports:
+        score = "-" if r.score is None else f"{r.score:.3f}"
+        adds = "-" if not np.isfinite(r.adds_m) else f"{r.adds_m * 1000:.1f}"
+        frac = "-" if not np.isfinite(r.adds_m) else f"{r.adds_over_diameter:.1%}"
+        lines.append(
+            f"{r.scene_id:6d}/{r.im_id:<5d}  {names.get(r.obj_id, str(r.obj_id)):<24} {r.visib_fract:7.2f} "
+            f"{score:>6} {r.iou:5.2f} {adds:>9} {frac:>8}"
+        )
+    return "\n".join(lines)
