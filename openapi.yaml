@@ -475,17 +475,72 @@ paths:
           application/json:
             schema:
               additionalProperties: false
+              anyOf:
+              - properties:
+                  K:
+                    type: 'null'
+                  cx:
+                    type: number
+                  cy:
+                    type: number
+                  fx:
+                    type: number
+                  fy:
+                    type: number
+                required:
+                - fx
+                - fy
+                - cx
+                - cy
+                title: fx, fy, cx and cy
+              - properties:
+                  K:
+                    type: array
+                  cx:
+                    type: 'null'
+                  cy:
+                    type: 'null'
+                  fx:
+                    type: 'null'
+                  fy:
+                    type: 'null'
+                required:
+                - K
+                title: K
               description: The application/json form of /predict, for clients that cannot send multipart.
               properties:
                 K:
                   anyOf:
-                  - items:
-                      items:
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - maxItems: 3
+                      minItems: 3
+                      prefixItems:
+                      - exclusiveMinimum: 0.0
                         type: number
+                      - type: number
+                      - type: number
+                      type: array
+                    - maxItems: 3
+                      minItems: 3
+                      prefixItems:
+                      - const: 0
+                      - exclusiveMinimum: 0.0
+                        type: number
+                      - type: number
+                      type: array
+                    - maxItems: 3
+                      minItems: 3
+                      prefixItems:
+                      - const: 0
+                      - const: 0
+                      - const: 1
                       type: array
                     type: array
                   - type: 'null'
-                  description: Intrinsics as a 3x3 row-major array (pixels).
+                  description: 'Instead of fx..cy: the intrinsics as a 3x3 row-major array (pixels); its
+                    principal point at most one image size outside the image (a 422 otherwise).'
                   title: K
                 all_labels:
                   anyOf:
@@ -502,45 +557,55 @@ paths:
                       - type: integer
                     type: array
                   - type: 'null'
-                  description: Keep only these class names or ids.
+                  description: 'Keep only these classes: names or ids of the model''s classes (GET /v1/model);
+                    any other is a 422.'
                   title: Classes
                 cx:
                   anyOf:
                   - type: number
                   - type: 'null'
-                  description: Principal point x in pixels of the original image.
+                  description: Principal point x in pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
                   title: Cx
                 cy:
                   anyOf:
                   - type: number
                   - type: 'null'
-                  description: Principal point y in pixels of the original image.
+                  description: Principal point y in pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
                   title: Cy
                 fx:
                   anyOf:
-                  - type: number
+                  - exclusiveMinimum: 0.0
+                    type: number
                   - type: 'null'
                   description: Focal length x in pixels of the original image.
                   title: Fx
                 fy:
                   anyOf:
-                  - type: number
+                  - exclusiveMinimum: 0.0
+                    type: number
                   - type: 'null'
                   description: Focal length y in pixels of the original image.
                   title: Fy
                 image_base64:
-                  description: The encoded image (JPEG, PNG, BMP or WebP) in base64.
+                  description: 'The encoded image in base64, optionally as a data: URL. JPEG, PNG, BMP
+                    or WebP; one that does not decode is a 400.'
+                  format: byte
                   title: Image Base64
                   type: string
                 max_detections:
                   anyOf:
-                  - type: integer
+                  - minimum: 1.0
+                    type: integer
                   - type: 'null'
                   description: Keep at most this many detections.
                   title: Max Detections
                 score_threshold:
                   anyOf:
-                  - type: number
+                  - maximum: 1.0
+                    minimum: 0.0
+                    type: number
                   - type: 'null'
                   description: Keep detections with score >= this (0..1).
                   title: Score Threshold
@@ -549,40 +614,97 @@ paths:
               title: PredictJSONRequest
               type: object
           multipart/form-data:
+            encoding:
+              image:
+                contentType: image/jpeg, image/png, image/bmp, image/webp
             schema:
+              additionalProperties: false
+              anyOf:
+              - properties:
+                  K: false
+                required:
+                - fx
+                - fy
+                - cx
+                - cy
+                title: fx, fy, cx and cy
+              - properties:
+                  cx: false
+                  cy: false
+                  fx: false
+                  fy: false
+                required:
+                - K
+                title: K
               properties:
                 K:
-                  description: 'Instead of fx..cy: 3x3 row-major JSON array, pixels.'
-                  type: string
+                  description: 'Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point
+                    at most one image size outside the image (a 422 otherwise).'
+                  maxItems: 3
+                  minItems: 3
+                  prefixItems:
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - exclusiveMinimum: 0.0
+                      type: number
+                    - type: number
+                    - type: number
+                    type: array
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - const: 0
+                    - exclusiveMinimum: 0.0
+                      type: number
+                    - type: number
+                    type: array
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - const: 0
+                    - const: 0
+                    - const: 1
+                    type: array
+                  type: array
                 all_labels:
-                  description: '''true'': list an object under every class above the threshold, not once
-                    under its best class.'
-                  type: string
+                  description: 'true: list an object under every class above the threshold, not once under
+                    its best.'
+                  type: boolean
                 classes:
-                  description: Comma-separated class names/ids, or a JSON list.
+                  description: 'Keep only these classes, comma-separated or a JSON list: names or ids
+                    of the model''s classes (GET /v1/model); any other is a 422.'
                   type: string
                 cx:
-                  description: Principal point x, pixels of the original image.
-                  type: string
+                  description: Principal point x, pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
+                  type: number
                 cy:
-                  description: Principal point y, pixels of the original image.
-                  type: string
+                  description: Principal point y, pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
+                  type: number
                 fx:
                   description: Focal length x, pixels of the original image.
-                  type: string
+                  exclusiveMinimum: 0.0
+                  type: number
                 fy:
                   description: Focal length y, pixels of the original image.
-                  type: string
+                  exclusiveMinimum: 0.0
+                  type: number
                 image:
-                  description: JPEG, PNG, BMP or WebP file.
+                  description: 'The image file: JPEG, PNG, BMP or WebP; one that does not decode is a
+                    400.'
                   format: binary
                   type: string
                 max_detections:
-                  description: Keep at most this many (integer >= 1).
-                  type: string
+                  description: Keep at most this many.
+                  minimum: 1.0
+                  type: integer
                 score_threshold:
-                  description: Keep detections with score >= this (0..1).
-                  type: string
+                  description: Keep detections with score >= this.
+                  maximum: 1.0
+                  minimum: 0.0
+                  type: number
               required:
               - image
               type: object
@@ -600,12 +722,6 @@ paths:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
           description: Bad Request
-        '401':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorResponse'
-          description: Unauthorized
         '413':
           content:
             application/json:
@@ -632,6 +748,7 @@ paths:
           description: Service Unavailable
       security:
       - APIKeyHeader: []
+      - {}
       summary: Detect objects and estimate their 6DoF poses
   /predict/visualize:
     post:
@@ -641,17 +758,72 @@ paths:
           application/json:
             schema:
               additionalProperties: false
+              anyOf:
+              - properties:
+                  K:
+                    type: 'null'
+                  cx:
+                    type: number
+                  cy:
+                    type: number
+                  fx:
+                    type: number
+                  fy:
+                    type: number
+                required:
+                - fx
+                - fy
+                - cx
+                - cy
+                title: fx, fy, cx and cy
+              - properties:
+                  K:
+                    type: array
+                  cx:
+                    type: 'null'
+                  cy:
+                    type: 'null'
+                  fx:
+                    type: 'null'
+                  fy:
+                    type: 'null'
+                required:
+                - K
+                title: K
               description: The application/json form of /predict, for clients that cannot send multipart.
               properties:
                 K:
                   anyOf:
-                  - items:
-                      items:
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - maxItems: 3
+                      minItems: 3
+                      prefixItems:
+                      - exclusiveMinimum: 0.0
                         type: number
+                      - type: number
+                      - type: number
+                      type: array
+                    - maxItems: 3
+                      minItems: 3
+                      prefixItems:
+                      - const: 0
+                      - exclusiveMinimum: 0.0
+                        type: number
+                      - type: number
+                      type: array
+                    - maxItems: 3
+                      minItems: 3
+                      prefixItems:
+                      - const: 0
+                      - const: 0
+                      - const: 1
                       type: array
                     type: array
                   - type: 'null'
-                  description: Intrinsics as a 3x3 row-major array (pixels).
+                  description: 'Instead of fx..cy: the intrinsics as a 3x3 row-major array (pixels); its
+                    principal point at most one image size outside the image (a 422 otherwise).'
                   title: K
                 all_labels:
                   anyOf:
@@ -668,45 +840,55 @@ paths:
                       - type: integer
                     type: array
                   - type: 'null'
-                  description: Keep only these class names or ids.
+                  description: 'Keep only these classes: names or ids of the model''s classes (GET /v1/model);
+                    any other is a 422.'
                   title: Classes
                 cx:
                   anyOf:
                   - type: number
                   - type: 'null'
-                  description: Principal point x in pixels of the original image.
+                  description: Principal point x in pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
                   title: Cx
                 cy:
                   anyOf:
                   - type: number
                   - type: 'null'
-                  description: Principal point y in pixels of the original image.
+                  description: Principal point y in pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
                   title: Cy
                 fx:
                   anyOf:
-                  - type: number
+                  - exclusiveMinimum: 0.0
+                    type: number
                   - type: 'null'
                   description: Focal length x in pixels of the original image.
                   title: Fx
                 fy:
                   anyOf:
-                  - type: number
+                  - exclusiveMinimum: 0.0
+                    type: number
                   - type: 'null'
                   description: Focal length y in pixels of the original image.
                   title: Fy
                 image_base64:
-                  description: The encoded image (JPEG, PNG, BMP or WebP) in base64.
+                  description: 'The encoded image in base64, optionally as a data: URL. JPEG, PNG, BMP
+                    or WebP; one that does not decode is a 400.'
+                  format: byte
                   title: Image Base64
                   type: string
                 max_detections:
                   anyOf:
-                  - type: integer
+                  - minimum: 1.0
+                    type: integer
                   - type: 'null'
                   description: Keep at most this many detections.
                   title: Max Detections
                 score_threshold:
                   anyOf:
-                  - type: number
+                  - maximum: 1.0
+                    minimum: 0.0
+                    type: number
                   - type: 'null'
                   description: Keep detections with score >= this (0..1).
                   title: Score Threshold
@@ -715,40 +897,97 @@ paths:
               title: PredictJSONRequest
               type: object
           multipart/form-data:
+            encoding:
+              image:
+                contentType: image/jpeg, image/png, image/bmp, image/webp
             schema:
+              additionalProperties: false
+              anyOf:
+              - properties:
+                  K: false
+                required:
+                - fx
+                - fy
+                - cx
+                - cy
+                title: fx, fy, cx and cy
+              - properties:
+                  cx: false
+                  cy: false
+                  fx: false
+                  fy: false
+                required:
+                - K
+                title: K
               properties:
                 K:
-                  description: 'Instead of fx..cy: 3x3 row-major JSON array, pixels.'
-                  type: string
+                  description: 'Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point
+                    at most one image size outside the image (a 422 otherwise).'
+                  maxItems: 3
+                  minItems: 3
+                  prefixItems:
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - exclusiveMinimum: 0.0
+                      type: number
+                    - type: number
+                    - type: number
+                    type: array
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - const: 0
+                    - exclusiveMinimum: 0.0
+                      type: number
+                    - type: number
+                    type: array
+                  - maxItems: 3
+                    minItems: 3
+                    prefixItems:
+                    - const: 0
+                    - const: 0
+                    - const: 1
+                    type: array
+                  type: array
                 all_labels:
-                  description: '''true'': list an object under every class above the threshold, not once
-                    under its best class.'
-                  type: string
+                  description: 'true: list an object under every class above the threshold, not once under
+                    its best.'
+                  type: boolean
                 classes:
-                  description: Comma-separated class names/ids, or a JSON list.
+                  description: 'Keep only these classes, comma-separated or a JSON list: names or ids
+                    of the model''s classes (GET /v1/model); any other is a 422.'
                   type: string
                 cx:
-                  description: Principal point x, pixels of the original image.
-                  type: string
+                  description: Principal point x, pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
+                  type: number
                 cy:
-                  description: Principal point y, pixels of the original image.
-                  type: string
+                  description: Principal point y, pixels of the original image, at most one image size
+                    outside the image (a 422 otherwise).
+                  type: number
                 fx:
                   description: Focal length x, pixels of the original image.
-                  type: string
+                  exclusiveMinimum: 0.0
+                  type: number
                 fy:
                   description: Focal length y, pixels of the original image.
-                  type: string
+                  exclusiveMinimum: 0.0
+                  type: number
                 image:
-                  description: JPEG, PNG, BMP or WebP file.
+                  description: 'The image file: JPEG, PNG, BMP or WebP; one that does not decode is a
+                    400.'
                   format: binary
                   type: string
                 max_detections:
-                  description: Keep at most this many (integer >= 1).
-                  type: string
+                  description: Keep at most this many.
+                  minimum: 1.0
+                  type: integer
                 score_threshold:
-                  description: Keep detections with score >= this (0..1).
-                  type: string
+                  description: Keep detections with score >= this.
+                  maximum: 1.0
+                  minimum: 0.0
+                  type: number
               required:
               - image
               type: object
@@ -767,12 +1006,6 @@ paths:
               schema:
                 $ref: '#/components/schemas/ErrorResponse'
           description: Bad Request
-        '401':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorResponse'
-          description: Unauthorized
         '413':
           content:
             application/json:
@@ -799,6 +1032,7 @@ paths:
           description: Service Unavailable
       security:
       - APIKeyHeader: []
+      - {}
       summary: The frame as JPEG with each object's 3D box and axes drawn
   /readyz:
     get:
@@ -827,12 +1061,6 @@ paths:
               schema:
                 $ref: '#/components/schemas/ModelInfo'
           description: Successful Response
-        '401':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorResponse'
-          description: Unauthorized
         '503':
           content:
             application/json:
@@ -841,6 +1069,7 @@ paths:
           description: Service Unavailable
       security:
       - APIKeyHeader: []
+      - {}
       summary: Model Info
   /v2:
     get:
@@ -894,12 +1123,6 @@ paths:
               schema:
                 $ref: '#/components/schemas/ModelMetadata'
           description: Successful Response
-        '401':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorResponse'
-          description: Unauthorized
         '404':
           content:
             application/json:
@@ -920,6 +1143,7 @@ paths:
           description: Service Unavailable
       security:
       - APIKeyHeader: []
+      - {}
       summary: V2 Model
       tags:
       - kserve-v2
@@ -938,6 +1162,12 @@ paths:
           description: 'True'
         '400':
           description: 'False'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorResponse'
+          description: Not Found
         '422':
           content:
             application/json:
@@ -970,12 +1200,6 @@ paths:
               schema:
                 $ref: '#/components/schemas/ModelMetadata'
           description: Successful Response
-        '401':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorResponse'
-          description: Unauthorized
         '404':
           content:
             application/json:
@@ -996,6 +1220,7 @@ paths:
           description: Service Unavailable
       security:
       - APIKeyHeader: []
+      - {}
       summary: V2 Model Version
       tags:
       - kserve-v2

@@ -48,32 +48,54 @@ log = logging.getLogger("tinypose.service")
 # ----------------------------------------------------------------------------------------------------------
 # OpenAPI descriptions of the hand-parsed bodies (one route, two content types)
 
-_NUMBER_FIELD = {"type": "string", "description": "A decimal number."}
+
+def _field(kind: str, description: str, **constraints: object) -> dict:
+    return {"type": kind, **constraints, "description": description}
+
+
+# Form fields carry their values as text: numbers spelled as in JSON, booleans as true/false, K as JSON.
 MULTIPART_SCHEMA = {
     "type": "object",
     "required": ["image"],
     "properties": {
-        "image": {"type": "string", "format": "binary", "description": "JPEG, PNG, BMP or WebP file."},
-        "fx": {**_NUMBER_FIELD, "description": "Focal length x, pixels of the original image."},
-        "fy": {**_NUMBER_FIELD, "description": "Focal length y, pixels of the original image."},
-        "cx": {**_NUMBER_FIELD, "description": "Principal point x, pixels of the original image."},
-        "cy": {**_NUMBER_FIELD, "description": "Principal point y, pixels of the original image."},
-        "K": {"type": "string", "description": "Instead of fx..cy: 3x3 row-major JSON array, pixels."},
-        "score_threshold": {**_NUMBER_FIELD, "description": "Keep detections with score >= this (0..1)."},
-        "max_detections": {"type": "string", "description": "Keep at most this many (integer >= 1)."},
-        "classes": {"type": "string", "description": "Comma-separated class names/ids, or a JSON list."},
-        "all_labels": {
-            "type": "string",
-            "description": "'true': list an object under every class above the threshold, not once "
-            "under its best class.",
+        "image": _field("string", f"The image file: {schemas.IMAGE_RULE}", format="binary"),
+        "fx": _field("number", "Focal length x, pixels of the original image.", exclusiveMinimum=0),
+        "fy": _field("number", "Focal length y, pixels of the original image.", exclusiveMinimum=0),
+        "cx": _field(
+            "number", f"Principal point x, pixels of the original image, {schemas.PRINCIPAL_POINT_RULE}."
+        ),
+        "cy": _field(
+            "number", f"Principal point y, pixels of the original image, {schemas.PRINCIPAL_POINT_RULE}."
+        ),
+        "K": {
+            **schemas.pinhole_matrix_schema(),
+            "description": f"Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point "
+            f"{schemas.PRINCIPAL_POINT_RULE}.",
         },
+        "score_threshold": _field("number", "Keep detections with score >= this.", minimum=0, maximum=1),
+        "max_detections": _field("integer", "Keep at most this many.", minimum=1),
+        "classes": _field(
+            "string", f"Keep only these classes, comma-separated or a JSON list: {schemas.CLASSES_RULE}."
+        ),
+        "all_labels": _field(
+            "boolean", "true: list an object under every class above the threshold, not once under its best."
+        ),
     },
+    "additionalProperties": False,
+    # The intrinsics: fx, fy, cx and cy, or K, never both (`false`: the field must be absent).
+    "anyOf": [
+        {"title": "fx, fy, cx and cy", "required": list(schemas.PINHOLE_FIELDS), "properties": {"K": False}},
+        {"title": "K", "required": ["K"], "properties": dict.fromkeys(schemas.PINHOLE_FIELDS, False)},
+    ],
 }
 PREDICT_BODY = {
     "requestBody": {
         "required": True,
         "content": {
-            "multipart/form-data": {"schema": MULTIPART_SCHEMA},
+            "multipart/form-data": {
+                "schema": MULTIPART_SCHEMA,
+                "encoding": {"image": {"contentType": ", ".join(schemas.IMAGE_MEDIA_TYPES)}},
+            },
             "application/json": {"schema": schemas.PredictJSONRequest.model_json_schema()},
         },
     }
@@ -84,7 +106,7 @@ def _errors(*codes: int) -> dict[int | str, dict]:
     return {code: {"model": schemas.ErrorResponse} for code in codes}
 
 
-PREDICT_ERRORS = _errors(400, 401, 413, 415, 422, 503)
+PREDICT_ERRORS = _errors(400, 413, 415, 422, 503)
 JPEG_RESPONSE = {200: {"content": {"image/jpeg": {"schema": {"type": "string", "format": "binary"}}}}}
 
 
@@ -203,6 +225,9 @@ async def _parse_multipart(request: Request, state: AppState) -> ParsedPredict:
                 raise RequestError(422, "must be a text field, not a file", field=name)
             return value
 
+        unknown = sorted(set(form.keys()) - set(MULTIPART_SCHEMA["properties"]))
+        if unknown:
+            raise RequestError(422, "unknown field (see the multipart schema)", field=unknown[0][:64])
         K_text = text("K")
         K = parse_intrinsics(text("fx"), text("fy"), text("cx"), text("cy"), K_text)
         options = parse_options(
@@ -214,7 +239,7 @@ async def _parse_multipart(request: Request, state: AppState) -> ParsedPredict:
         )
     finally:
         await form.close()
-    return ParsedPredict(image_bytes, K, K_text not in (None, ""), options)
+    return ParsedPredict(image_bytes, K, K_text is not None, options)
 
 
 def _class_names(state: AppState) -> tuple[str, ...]:
@@ -380,12 +405,16 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
             raise RequestError(401, "missing or invalid API key", field=API_KEY_HEADER)
 
     protected = [Depends(require_api_key)]
+    # The contract describes the server as configured: with a key every protected route answers 401 without
+    # it; without one the header is optional (the empty requirement) and ignored.
+    auth_errors = _errors(401) if settings.api_key is not None else {}
+    auth_extra = {} if settings.api_key is not None else {"security": [{}]}
 
     @app.post(
         "/predict",
         response_model=schemas.PredictResponse,
-        responses=PREDICT_ERRORS,
-        openapi_extra=PREDICT_BODY,
+        responses={**PREDICT_ERRORS, **auth_errors},
+        openapi_extra={**PREDICT_BODY, **auth_extra},
         dependencies=protected,
         summary="Detect objects and estimate their 6DoF poses",
     )
@@ -395,8 +424,8 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
     @app.post(
         "/predict/visualize",
         response_class=Response,
-        responses={**JPEG_RESPONSE, **PREDICT_ERRORS},
-        openapi_extra=PREDICT_BODY,
+        responses={**JPEG_RESPONSE, **PREDICT_ERRORS, **auth_errors},
+        openapi_extra={**PREDICT_BODY, **auth_extra},
         dependencies=protected,
         summary="The frame as JPEG with each object's 3D box and axes drawn",
     )
@@ -428,7 +457,11 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
         return JSONResponse({"status": "engine not ready"}, status_code=503)
 
     @app.get(
-        "/v1/model", response_model=schemas.ModelInfo, responses=_errors(401, 503), dependencies=protected
+        "/v1/model",
+        response_model=schemas.ModelInfo,
+        responses={**_errors(503), **auth_errors},
+        openapi_extra=auth_extra,
+        dependencies=protected,
     )
     async def model_info() -> schemas.ModelInfo:
         engine = _engine(state)
@@ -458,7 +491,7 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
     async def metrics() -> Response:
         return Response(state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
-    _add_kserve_routes(app, state, protected)
+    _add_kserve_routes(app, state, protected, auth_errors, auth_extra)
     return app
 
 
@@ -498,8 +531,11 @@ def _engine(state: AppState) -> Engine:
     return state.engine
 
 
-def _add_kserve_routes(app: FastAPI, state: AppState, protected: list) -> None:
-    """KServe v2 / Open Inference Protocol health and metadata: 200 = true, 400 = false, empty body."""
+def _add_kserve_routes(
+    app: FastAPI, state: AppState, protected: list, auth_errors: dict, auth_extra: dict
+) -> None:
+    """KServe v2 / Open Inference Protocol health and metadata: 200 = true, 400 = false, empty body; a model
+    name the server does not serve is a 404 with the JSON error body."""
     empty = {200: {"description": "True"}, 400: {"description": "False"}}
 
     def probe(flag: bool) -> Response:
@@ -544,25 +580,28 @@ def _add_kserve_routes(app: FastAPI, state: AppState, protected: list) -> None:
             parameters=_kserve_parameters(engine.metadata),
         )
 
-    model_errors = _errors(401, 404, 422, 503)
+    model_errors = {**_errors(404, 422, 503), **auth_errors}
 
     @app.get("/v2/models/{model_name}", response_model=schemas.ModelMetadata, responses=model_errors,
-             dependencies=protected, response_model_exclude_none=True, tags=["kserve-v2"])  # fmt: skip
+             openapi_extra=auth_extra, dependencies=protected, response_model_exclude_none=True,
+             tags=["kserve-v2"])  # fmt: skip
     async def v2_model(model_name: str) -> schemas.ModelMetadata:
         return metadata(known_model(model_name, None))
 
     @app.get("/v2/models/{model_name}/versions/{model_version}", response_model=schemas.ModelMetadata,
-             responses=model_errors, dependencies=protected, response_model_exclude_none=True,
-             tags=["kserve-v2"])  # fmt: skip
+             responses=model_errors, openapi_extra=auth_extra, dependencies=protected,
+             response_model_exclude_none=True, tags=["kserve-v2"])  # fmt: skip
     async def v2_model_version(model_name: str, model_version: str) -> schemas.ModelMetadata:
         return metadata(known_model(model_name, model_version))
 
-    @app.get("/v2/models/{model_name}/ready", response_class=Response, responses={**empty, **_errors(422)},
-             tags=["kserve-v2"])  # fmt: skip
+    @app.get("/v2/models/{model_name}/ready", response_class=Response,
+             responses={**empty, **_errors(404, 422)}, tags=["kserve-v2"])  # fmt: skip
     async def v2_model_ready(model_name: str) -> Response:
         meta = state.engine.metadata if state.engine else None
+        if meta is not None and meta.model_name != model_name:
+            raise StarletteHTTPException(404, f"unknown model {model_name!r} (serving {meta.model_name!r})")
         ready = state.ready and not state.drain.draining
-        return probe(ready and meta is not None and meta.model_name == model_name)
+        return probe(ready and meta is not None)
 
 
 _KSERVE_TYPES = {"tensor(float)": "FP32", "tensor(int64)": "INT64", "tensor(float16)": "FP16"}

@@ -171,13 +171,14 @@ def run_predict(args: argparse.Namespace) -> int:
 
 
 def openapi_yaml() -> str:
-    """The app's OpenAPI spec as deterministic YAML (what `openapi.yaml` must equal)."""
+    """The app's OpenAPI spec as deterministic YAML (what `openapi.yaml` must equal): the default
+    configuration's, whatever TINYPOSE_* says; a server serves its own at /openapi.json."""
     import yaml
 
     from service.app import create_app
     from service.settings import ServiceSettings
 
-    spec = create_app(ServiceSettings(model_path=None)).openapi()
+    spec = create_app(ServiceSettings(model_path=None, api_key=None)).openapi()
     return yaml.safe_dump(spec, sort_keys=True, allow_unicode=True, width=100)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from model import camera
 from service.engine import Engine, EngineOutputs
 from service.errors import RequestError
-from service.preprocessing import PreparedFrame, decode_and_prepare
+from service.preprocessing import PreparedFrame, decode_and_prepare, parse_integer, parse_number
 from service.schemas import Detection, ImageSize, PredictResponse, Timings
 
 DEFAULT_SCORE_THRESHOLD = 0.5
@@ -33,9 +33,6 @@ class PredictOptions:
     all_labels: bool = False
 
 
-_TRUE_WORDS, _FALSE_WORDS = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
-
-
 def parse_options(
     score_threshold: object,
     max_detections: object,
@@ -45,19 +42,13 @@ def parse_options(
 ) -> PredictOptions:
     """Validate the optional filters; a bad one is a 422 naming the field."""
     threshold = DEFAULT_SCORE_THRESHOLD
-    if score_threshold not in (None, ""):
-        try:
-            threshold = float(score_threshold)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            raise RequestError(422, "must be a number in [0, 1]", field="score_threshold") from None
+    if score_threshold is not None:
+        threshold = parse_number(score_threshold, "score_threshold")
         if not 0.0 <= threshold <= 1.0:
             raise RequestError(422, "must be a number in [0, 1]", field="score_threshold")
     limit = None
-    if max_detections not in (None, ""):
-        try:
-            limit = int(str(max_detections))
-        except ValueError:
-            raise RequestError(422, "must be a positive integer", field="max_detections") from None
+    if max_detections is not None:
+        limit = parse_integer(max_detections, "max_detections")
         if limit < 1:
             raise RequestError(422, "must be a positive integer", field="max_detections")
     return PredictOptions(
@@ -66,16 +57,13 @@ def parse_options(
 
 
 def _parse_flag(value: object, field: str) -> bool:
-    """A boolean option from JSON (true/false) or a form field ('true', '0', ...); absent is False."""
-    if value in (None, ""):
+    """A boolean option from JSON (true/false) or a form field ('true' or 'false'); absent is False."""
+    if value is None:
         return False
     if isinstance(value, bool):
         return value
-    word = str(value).strip().lower()
-    if word in _TRUE_WORDS:
-        return True
-    if word in _FALSE_WORDS:
-        return False
+    if value in ("true", "false"):
+        return value == "true"
     raise RequestError(422, "must be true or false", field=field)
 
 
@@ -87,7 +75,7 @@ def _parse_classes(classes: object, class_names: tuple[str, ...]) -> frozenset[i
         if text.startswith("["):
             try:
                 classes = json.loads(text)
-            except json.JSONDecodeError:
+            except (ValueError, RecursionError):  # not JSON, an integer of too many digits, nesting too deep
                 raise RequestError(
                     422, "must be a JSON list or comma-separated names/ids", "classes"
                 ) from None
@@ -102,11 +90,17 @@ def _parse_classes(classes: object, class_names: tuple[str, ...]) -> frozenset[i
             chosen.add(item)
         elif isinstance(item, str) and item in index:
             chosen.add(index[item])
-        elif isinstance(item, str) and item.isdigit() and int(item) < len(class_names):
-            chosen.add(int(item))
+        elif isinstance(item, str) and item.isascii() and item.isdigit() and _small(item) < len(class_names):
+            chosen.add(_small(item))
         else:
             raise RequestError(422, f"unknown class {str(item)[:40]!r}", field="classes")
     return frozenset(chosen)
+
+
+def _small(digits: str) -> int:
+    """The value of an ASCII digit string, or a number larger than any class count when it is too long."""
+    significant = digits.lstrip("0") or "0"
+    return int(significant) if len(significant) <= 9 else 10**9
 
 
 def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
@@ -170,6 +164,9 @@ def build_detections(
     translations = outputs.translations[0].astype(np.float64)
     keep &= np.isfinite(translations).all(axis=1) & (translations[:, 2] > 0)
     keep &= np.isfinite(outputs.rotations[0]).all(axis=(1, 2)) & np.isfinite(outputs.boxes[0]).all(axis=1)
+    with np.errstate(all="ignore"):  # extreme (finite) intrinsics may overflow the centre: such are dropped
+        all_centres = camera.project(translations, K_original)
+    keep &= np.isfinite(all_centres).all(axis=1)
     order = [i for i in np.argsort(-scores, kind="stable") if keep[i]]
     if options.max_detections is not None:
         order = order[: options.max_detections]
@@ -178,7 +175,7 @@ def build_detections(
     height, width = image_hw
     boxes = frame.letterboxed.boxes_to_original(outputs.boxes[0][order])
     boxes = np.clip(boxes, 0.0, [width, height, width, height])
-    centres = camera.project(translations[order], K_original)
+    centres = all_centres[order]
     detections = []
     for row, i in enumerate(order):
         R = outputs.rotations[0][i].astype(np.float64)

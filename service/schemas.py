@@ -7,7 +7,7 @@ depths in metres, pixels in the original image with BOP's continuous convention 
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 CAMERA_FRAME = "opencv_camera"
 
@@ -73,25 +73,84 @@ class PredictResponse(BaseModel):
     detections: list[Detection] = Field(description="Objects above the score threshold, best first.")
 
 
+PINHOLE_FIELDS = ("fx", "fy", "cx", "cy")
+# What an uploaded image may be; the server reads the format from the file's first bytes.
+IMAGE_MEDIA_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp")
+# The rules no JSON Schema can state, since they depend on the image or on the loaded model.
+IMAGE_RULE = "JPEG, PNG, BMP or WebP; one that does not decode is a 400."
+PRINCIPAL_POINT_RULE = "at most one image size outside the image (a 422 otherwise)"
+CLASSES_RULE = "names or ids of the model's classes (GET /v1/model); any other is a 422"
+
+
+def pinhole_matrix_schema() -> dict:
+    """JSON Schema of K: 3 rows of 3 numbers, [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."""
+    number, positive = {"type": "number"}, {"type": "number", "exclusiveMinimum": 0}
+
+    def row(*cells: dict) -> dict:
+        return {"type": "array", "prefixItems": list(cells), "minItems": 3, "maxItems": 3}
+
+    return row(
+        row(positive, number, number),
+        row({"const": 0}, positive, number),
+        row({"const": 0}, {"const": 0}, {"const": 1}),
+    )
+
+
+def _intrinsics_required(schema: dict) -> None:
+    """The JSON body names its intrinsics as fx, fy, cx and cy, or as K, never both (null is absent)."""
+    schema["anyOf"] = [
+        {
+            "title": "fx, fy, cx and cy",
+            "required": list(PINHOLE_FIELDS),
+            "properties": {**{name: {"type": "number"} for name in PINHOLE_FIELDS}, "K": {"type": "null"}},
+        },
+        {
+            "title": "K",
+            "required": ["K"],
+            "properties": {"K": {"type": "array"}, **{name: {"type": "null"} for name in PINHOLE_FIELDS}},
+        },
+    ]
+
+
 class PredictJSONRequest(BaseModel):
     """The application/json form of /predict, for clients that cannot send multipart."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_intrinsics_required)
 
-    image_base64: str = Field(description="The encoded image (JPEG, PNG, BMP or WebP) in base64.")
-    fx: float | None = Field(None, description="Focal length x in pixels of the original image.")
-    fy: float | None = Field(None, description="Focal length y in pixels of the original image.")
-    cx: float | None = Field(None, description="Principal point x in pixels of the original image.")
-    cy: float | None = Field(None, description="Principal point y in pixels of the original image.")
-    K: list[list[float]] | None = Field(None, description="Intrinsics as a 3x3 row-major array (pixels).")
-    score_threshold: float | None = Field(None, description="Keep detections with score >= this (0..1).")
-    max_detections: int | None = Field(None, description="Keep at most this many detections.")
-    classes: list[str | int] | None = Field(None, description="Keep only these class names or ids.")
+    image_base64: str = Field(
+        description=f"The encoded image in base64, optionally as a data: URL. {IMAGE_RULE}",
+        json_schema_extra={"format": "byte"},
+    )
+    fx: float | None = Field(None, gt=0, description="Focal length x in pixels of the original image.")
+    fy: float | None = Field(None, gt=0, description="Focal length y in pixels of the original image.")
+    cx: float | None = Field(
+        None, description=f"Principal point x in pixels of the original image, {PRINCIPAL_POINT_RULE}."
+    )
+    cy: float | None = Field(
+        None, description=f"Principal point y in pixels of the original image, {PRINCIPAL_POINT_RULE}."
+    )
+    K: list[list[float]] | None = Field(
+        None,
+        description=f"Instead of fx..cy: the intrinsics as a 3x3 row-major array (pixels); its principal "
+        f"point {PRINCIPAL_POINT_RULE}.",
+        json_schema_extra={"anyOf": [pinhole_matrix_schema(), {"type": "null"}]},
+    )
+    score_threshold: float | None = Field(
+        None, ge=0, le=1, description="Keep detections with score >= this (0..1)."
+    )
+    max_detections: int | None = Field(None, ge=1, description="Keep at most this many detections.")
+    classes: list[str | int] | None = Field(None, description=f"Keep only these classes: {CLASSES_RULE}.")
     all_labels: bool | None = Field(
         None,
         description="List an object under every class scoring above the threshold (DETR's top-k over "
         "query x class pairs) instead of once, under its best class (the default).",
     )
+
+    @field_validator("max_detections", mode="before")
+    @classmethod
+    def _integral_number(cls, value: object) -> object:
+        """JSON Schema counts 8.0 as an integer; strict validation alone would refuse it."""
+        return int(value) if isinstance(value, float) and value.is_integer() else value
 
 
 class ErrorResponse(BaseModel):

@@ -103,6 +103,11 @@ def test_predict_filters_and_json_body_and_K(client: TestClient) -> None:
     top1 = _post(client, data={**INTRINSICS, "score_threshold": "0", "max_detections": "1"}).json()
     assert len(top1["detections"]) == 1
     K = [[500, 0, 320], [0, 500, 240], [0, 0, 1]]
+    # 1.0 is an integer to JSON Schema, in a JSON body and as form text alike.
+    top1_json = client.post("/predict", json={"image_base64": base64.b64encode(_jpeg()).decode(), "K": K,
+                                              "score_threshold": 0, "max_detections": 1.0})  # fmt: skip
+    top1_form = _post(client, data={**INTRINSICS, "score_threshold": "0", "max_detections": "1.0"})
+    assert len(top1_json.json()["detections"]) == len(top1_form.json()["detections"]) == 1
     via_K = _post(client, data={"K": json.dumps(K)}).json()
     via_json = client.post(
         "/predict", json={"image_base64": base64.b64encode(_jpeg()).decode(), "K": K}
@@ -166,6 +171,18 @@ def test_bad_images_are_4xx(client: TestClient, image: bytes, status: int, field
         ({**INTRINSICS, "max_detections": "0"}, "max_detections"),
         ({**INTRINSICS, "classes": "banana"}, "classes"),
         ({**INTRINSICS, "all_labels": "maybe"}, "all_labels"),
+        # Form text is held to what the contract's types mean: JSON's number spelling, true/false.
+        ({**INTRINSICS, "fx": " 500"}, "fx"),
+        ({**INTRINSICS, "fx": "5_00"}, "fx"),
+        ({**INTRINSICS, "cx": "\u0663\u0662\u0660"}, "cx"),  # Arabic-Indic digits, which float() would take
+        ({**INTRINSICS, "fx": ""}, "fx"),
+        ({**INTRINSICS, "all_labels": "1"}, "all_labels"),
+        ({**INTRINSICS, "max_detections": "2.5"}, "max_detections"),
+        ({**INTRINSICS, "classes": "\u00b2"}, "classes"),  # a digit to str.isdigit(), not to int()
+        ({**INTRINSICS, "classes": "[" + "1" * 5000 + "]"}, "classes"),
+        ({"K": "[[500, 0, 320], [0, 500, 240], [1e-9, 0, 1]]"}, "K"),
+        ({"K": "[" * 100_000}, "K"),
+        ({**INTRINSICS, "colour": "red"}, "colour"),
     ],
 )
 def test_bad_intrinsics_and_options_are_422_naming_the_field(
@@ -175,7 +192,9 @@ def test_bad_intrinsics_and_options_are_422_naming_the_field(
 
 
 def test_bad_json_bodies(client: TestClient) -> None:
-    _assert_error(client.post("/predict", json={"image_base64": "%%%", **INTRINSICS}), 400, "image_base64")
+    numbers = {name: float(value) for name, value in INTRINSICS.items()}
+    _assert_error(client.post("/predict", json={"image_base64": "%%%", **numbers}), 400, "image_base64")
+    _assert_error(client.post("/predict", json={"image_base64": "", **INTRINSICS}), 422, "fx")  # strings
     _assert_error(client.post("/predict", json={"image_base64": 5}), 422, "image_base64")
     _assert_error(client.post("/predict", json={"image_base64": "", "fx": "abc"}), 422, "fx")
     bad_json = client.post("/predict", content=b"{not json", headers={"content-type": "application/json"})
@@ -201,7 +220,8 @@ def test_probes_model_and_kserve_routes(client: TestClient) -> None:
     assert client.get("/v2/health/live").status_code == 200
     assert client.get("/v2/health/ready").status_code == 200
     assert client.get("/v2/models/contract-test/ready").status_code == 200
-    assert client.get("/v2/models/other/ready").status_code == 400
+    _assert_error(client.get("/v2/models/other/ready"), 404)
+    _assert_error(client.get("/v2/models/%C2%93/ready"), 404)
     meta = client.get("/v2/models/contract-test").json()
     assert [t["name"] for t in meta["inputs"]] == ["images", "intrinsics"]
     assert meta["inputs"][0] == {"name": "images", "datatype": "FP32", "shape": [-1, 3, 192, 256]}

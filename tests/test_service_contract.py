@@ -47,10 +47,63 @@ def test_openapi_states_units_frame_and_quaternion_order() -> None:
     assert "OpenCV camera frame" in detection["rotation"]["description"]
     assert "(x, y, z, w)" in detection["quaternion_xyzw"]["description"]
     responses = spec["paths"]["/predict"]["post"]["responses"]
-    assert {"200", "400", "401", "413", "415", "422", "503"} <= set(responses)
+    assert {"200", "400", "413", "415", "422", "503"} <= set(responses)
     assert {"multipart/form-data", "application/json"} == set(
         spec["paths"]["/predict"]["post"]["requestBody"]["content"]
     )
+
+
+PROTECTED = {
+    ("/predict", "post"),
+    ("/predict/visualize", "post"),
+    ("/v1/model", "get"),
+    ("/v2/models/{model_name}", "get"),
+    ("/v2/models/{model_name}/versions/{model_version}", "get"),
+}
+
+
+def test_openapi_describes_the_api_key_as_configured() -> None:
+    from service.app import create_app
+    from service.settings import ServiceSettings
+
+    default = yaml.safe_load((REPO / "openapi.yaml").read_text())
+    keyed = create_app(ServiceSettings(model_path=None, api_key="k")).openapi()
+    for spec, required in ((default, False), (keyed, True)):
+        for path, methods in spec["paths"].items():
+            for method, operation in methods.items():
+                security = operation.get("security")
+                if (path, method) not in PROTECTED:
+                    assert security is None and "401" not in operation["responses"], (path, method)
+                elif required:  # the key or a 401 with the JSON error body
+                    assert security == [{"APIKeyHeader": []}], (path, method)
+                    assert operation["responses"]["401"]["content"]["application/json"], (path, method)
+                else:  # accepted and ignored: never a 401
+                    assert sorted(security, key=len) == [{}, {"APIKeyHeader": []}], (path, method)
+                    assert "401" not in operation["responses"], (path, method)
+
+
+def test_openapi_requires_the_intrinsics_one_way_or_the_other() -> None:
+    import jsonschema
+
+    content = yaml.safe_load((REPO / "openapi.yaml").read_text())["paths"]["/predict"]["post"]["requestBody"]
+    pinhole = {"fx": 500, "fy": 500, "cx": 320, "cy": 240}
+    K = [[500, 0, 320], [0, 500, 240], [0, 0, 1]]
+    for media_type, image in (("multipart/form-data", "..."), ("application/json", "aGk=")):
+        schema = content["content"][media_type]["schema"]
+        field = "image" if media_type == "multipart/form-data" else "image_base64"
+        valid = jsonschema.Draft202012Validator(schema).is_valid
+        assert valid({field: image, **pinhole}) and valid({field: image, "K": K}), media_type
+        assert not valid({field: image}), media_type
+        assert not valid({field: image, **pinhole, "K": K}), media_type
+        assert not valid({field: image, "fx": 500, "fy": 500, "cx": 320}), media_type
+        assert not valid({field: image, "K": [[500, 0, 320], [0, 500, 240], [0, 0, 2]]}), media_type
+
+
+def test_openapi_declares_the_404_of_an_unknown_model() -> None:
+    spec = yaml.safe_load((REPO / "openapi.yaml").read_text())
+    ready = spec["paths"]["/v2/models/{model_name}/ready"]["get"]["responses"]
+    error = {"$ref": "#/components/schemas/ErrorResponse"}
+    assert ready["404"]["content"]["application/json"]["schema"] == error
 
 
 @pytest.mark.parametrize("dockerfile", sorted(p.name for p in (REPO / "docker").glob("Dockerfile*")))

@@ -4,8 +4,6 @@ openapi.yaml as the response contract, and schemathesis finding no 5xx."""
 from __future__ import annotations
 
 import asyncio
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -17,7 +15,7 @@ import pytest
 import yaml
 
 sys.path.insert(0, str(Path(__file__).parent))
-from service_exported_engine import REPO, ROOM_CLI, session_engine  # noqa: E402
+from service_exported_engine import REPO, running_server, session_engine  # noqa: E402
 
 from service.client import AsyncTinyPoseClient, ServiceError, TinyPoseClient  # noqa: E402
 
@@ -41,35 +39,10 @@ def rendered_frame(height: int = 480, width: int = 640) -> bytes:
     return cv2.imencode(".jpg", image)[1].tobytes()
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(engine_path: Path):
-    port = _free_port()
-    command = [sys.executable, "-c", ROOM_CLI, "service.cli", "serve", "--model", str(engine_path)]
-    command += ["--host", "127.0.0.1", "--port", str(port), "--providers", "CPUExecutionProvider"]
-    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        with TinyPoseClient(url, timeout=5) as client:
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline:
-                assert process.poll() is None, process.stdout.read()
-                try:
-                    if client.ready():
-                        break
-                except Exception:  # noqa: BLE001 - not listening yet
-                    time.sleep(0.3)
-            else:
-                pytest.fail("server did not become ready")
+    with running_server(engine_path) as url:
         yield url
-    finally:
-        process.terminate()
-        process.wait(timeout=20)
 
 
 def _response_validator(schema_name: str) -> jsonschema.Draft202012Validator:

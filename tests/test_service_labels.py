@@ -55,7 +55,7 @@ def test_all_labels_lists_every_pair_above_the_threshold() -> None:
 def test_a_class_filter_does_not_promote_an_objects_second_label() -> None:
     # Queries A and B are best explained as can / box; asking for mugs finds none of them.
     assert _detections(classes="mug") == []
-    assert [d.score for d in _detections(classes="mug", all_labels="1")] == pytest.approx([0.6, 0.55])
+    assert [d.score for d in _detections(classes="mug", all_labels="true")] == pytest.approx([0.6, 0.55])
 
 
 @pytest.mark.parametrize("value", ["maybe", "2", "[]"])
