@@ -122,15 +122,28 @@ def test_bop19_targets_and_ycbv_presets(fixture_root: Path) -> None:
     targets = dataset.targets_bop19()
     assert targets and {(t.scene_id, t.im_id) for t in targets} <= {(48, 0), (48, 1), (48, 2)}
     assert targets == load_targets(fixture_root / "test_targets_bop19.json")
-    keyframes = ycbv_keyframes()
-    assert len(keyframes) == 2949 and keyframes[0] == (48, 1)
-    assert {s for s, _ in keyframes} == set(range(48, 60))
-    # the fixture's test scene 48 holds images 0..2, of which only 1 is a PoseCNN keyframe
-    assert [(r.scene_id, r.im_id) for r in ycbv_records(dataset, "test_keyframe")] == [(48, 1)]
     bop19 = ycbv_records(dataset, "test_bop19")
     assert {(r.scene_id, r.im_id) for r in bop19} == {(t.scene_id, t.im_id) for t in targets}
     with pytest.raises(DatasetError, match="unknown YCB-V preset"):
         ycbv_records(dataset, "train_everything")
+    # PoseCNN's keyframe list is the user's own copy: without it the error says where to get it
+    with pytest.raises(DatasetError, match="keyframe.txt.*YCB_Video_toolbox"):
+        ycbv_records(dataset, "test_keyframe")
+
+
+def test_ycbv_keyframe_preset(fixture_root: Path, posecnn_keyframes: Path, tmp_path: Path) -> None:
+    dataset = BopDataset(fixture_root)
+    keyframes = ycbv_keyframes(posecnn_keyframes)
+    assert len(keyframes) == 2949 and keyframes[0] == (48, 1)
+    assert {s for s, _ in keyframes} == set(range(48, 60))
+    # the fixture's test scene 48 holds images 0..2, of which only 1 is a PoseCNN keyframe
+    picked = ycbv_records(dataset, "test_keyframe", keyframes_path=posecnn_keyframes)
+    assert [(r.scene_id, r.im_id) for r in picked] == [(48, 1)]
+    # by default the list is read from the dataset root
+    root = tmp_path / "ycbv"
+    shutil.copytree(fixture_root, root)
+    shutil.copy(posecnn_keyframes, root / "keyframe.txt")
+    assert [(r.scene_id, r.im_id) for r in ycbv_records(BopDataset(root), "test_keyframe")] == [(48, 1)]
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from bop_fixtures import random_rotation
 
 from model import camera
+from tests.bop_fixtures import random_rotation
 
 
 @pytest.mark.parametrize(

@@ -16,17 +16,12 @@ from model.errors import CheckpointError
 from model.lwdetr_import import CLASS_HEAD_KEY, import_checkpoint
 from model.tinydetr_pose import build_model
 
-REFERENCE_KEYS = Path("/work/shared/reference/lwdetr_tiny_state_dict.txt")
-pytestmark = pytest.mark.skipif(not REFERENCE_KEYS.is_file(), reason="reference key list not available")
 
-
-def fabricated_lwdetr_state() -> dict[str, torch.Tensor]:
+def fabricated_lwdetr_state(shapes: dict[str, tuple[int, ...]]) -> dict[str, torch.Tensor]:
     """The 381 official keys with their shapes, filled with random values."""
     generator = torch.Generator().manual_seed(123)
     state = {}
-    for line in REFERENCE_KEYS.read_text().splitlines():
-        key, shape_text = line.split("\t")
-        shape = tuple(int(s) for s in shape_text.strip("()").split(",") if s.strip())
+    for key, shape in shapes.items():
         if key.endswith("num_batches_tracked"):
             state[key] = torch.tensor(1000 + len(state), dtype=torch.long)
         else:
@@ -35,15 +30,15 @@ def fabricated_lwdetr_state() -> dict[str, torch.Tensor]:
 
 
 @pytest.fixture(scope="module")
-def lwdetr_file(tmp_path_factory) -> Path:
+def lwdetr_file(tmp_path_factory, lwdetr_tiny_shapes) -> Path:
     path = tmp_path_factory.mktemp("lwdetr") / "LWDETR_tiny_60e_coco.pth"
     args = argparse.Namespace(num_classes=91, group_detr=13, dec_layers=3, two_stage=True, lr=1e-4)
-    torch.save({"model": fabricated_lwdetr_state(), "args": args, "epoch": 59}, path)
+    torch.save({"model": fabricated_lwdetr_state(lwdetr_tiny_shapes), "args": args, "epoch": 59}, path)
     return path
 
 
-def test_import_takes_over_every_shape_compatible_tensor(lwdetr_file, capsys):
-    source = fabricated_lwdetr_state()
+def test_import_takes_over_every_shape_compatible_tensor(lwdetr_file, lwdetr_tiny_shapes, capsys):
+    source = fabricated_lwdetr_state(lwdetr_tiny_shapes)
     torch.manual_seed(0)
     model = build_model(tiny())  # 21 classes, 13 groups
     fresh = {k: v.clone() for k, v in model.state_dict().items()}
@@ -67,8 +62,8 @@ def test_import_takes_over_every_shape_compatible_tensor(lwdetr_file, capsys):
     assert "loaded 353" in capsys.readouterr().out
 
 
-def test_import_into_one_group_slices_queries_and_drops_group_heads(lwdetr_file):
-    source = fabricated_lwdetr_state()
+def test_import_into_one_group_slices_queries_and_drops_group_heads(lwdetr_file, lwdetr_tiny_shapes):
+    source = fabricated_lwdetr_state(lwdetr_tiny_shapes)
     model = build_model(tiny(group_detr=1))
     report = import_checkpoint(lwdetr_file, model)
     state = model.state_dict()
@@ -79,8 +74,8 @@ def test_import_into_one_group_slices_queries_and_drops_group_heads(lwdetr_file)
     assert sorted(report.sliced) == ["query_feat.weight", "refpoint_embed.weight"]
 
 
-def test_import_with_id_map_remaps_class_rows(lwdetr_file):
-    source = fabricated_lwdetr_state()
+def test_import_with_id_map_remaps_class_rows(lwdetr_file, lwdetr_tiny_shapes):
+    source = fabricated_lwdetr_state(lwdetr_tiny_shapes)
     id_map = [1, 2, 3, 44, -1] + list(range(50, 66))  # 21 entries; -1 keeps the fresh row
     torch.manual_seed(0)
     model = build_model(tiny())
@@ -94,8 +89,8 @@ def test_import_with_id_map_remaps_class_rows(lwdetr_file):
     assert torch.equal(model.class_embed.weight[4], fresh_row)
 
 
-def test_import_caev2_encoder_only(tmp_path):
-    source = fabricated_lwdetr_state()
+def test_import_caev2_encoder_only(tmp_path, lwdetr_tiny_shapes):
+    source = fabricated_lwdetr_state(lwdetr_tiny_shapes)
     encoder = {"encoder." + k[len("backbone.0.encoder.") :]: v for k, v in source.items() if ".encoder." in k}
     extra = {"encoder.cls_token": torch.zeros(1, 1, 192), "encoder.norm.weight": torch.ones(192)}
     path = tmp_path / "caev2_tiny_300e_objects365.pth"
@@ -138,7 +133,7 @@ def test_bad_checkpoints_raise_checkpoint_error(tmp_path, lwdetr_file):
         import_checkpoint(tmp_path / "foreign.pt", build_model(tiny(group_detr=1)))
 
 
-def test_import_lwdetr_command(tmp_path, lwdetr_file, capsys):
+def test_import_lwdetr_command(tmp_path, lwdetr_file, lwdetr_tiny_shapes, capsys):
     classes = tmp_path / "classes.txt"
     classes.write_text("# three objects\nmug\nbowl\ndrill\n")
     id_map = tmp_path / "map.json"
@@ -163,7 +158,7 @@ def test_import_lwdetr_command(tmp_path, lwdetr_file, capsys):
     assert "loaded 381" in out and "28 class-remapped" in out and "dropped 0" in out
     model, checkpoint = load_model(output)
     assert checkpoint.class_names == ("mug", "bowl", "drill")
-    source = fabricated_lwdetr_state()
+    source = fabricated_lwdetr_state(lwdetr_tiny_shapes)
     assert torch.equal(model.class_embed.weight[1], source["class_embed.weight"][51])
 
 

@@ -336,15 +336,8 @@ def test_torch_and_onnx_predictors_agree_and_validate(tmp_path: Path) -> None:
         command.validate_onnx_against_torch(engine, weights, tmp_path / "toy", "test", max_drop=-1.0)
 
 
-# A real BOP19 result file (CNOS + FastSAM + MegaPose on YCB-V), vendored gzipped.
-REFERENCE_CSV_GZ = Path(__file__).resolve().parent / "data" / "cnos-fastsammegapose_ycbv-test.csv.gz"
-
-
-def test_reads_bop_toolkits_sample_result_file(tmp_path) -> None:
-    import gzip
-
-    csv_path = tmp_path / "cnos-fastsammegapose_ycbv-test.csv"
-    csv_path.write_bytes(gzip.decompress(REFERENCE_CSV_GZ.read_bytes()))
+def test_reads_bop_toolkits_sample_result_file(bop19_result_csv: Path) -> None:
+    csv_path = bop19_result_csv  # a real BOP19 result file (CNOS + FastSAM + MegaPose on YCB-V)
     predictions = read_results(csv_path)
     assert len(predictions) == 4914
     first = predictions[0]

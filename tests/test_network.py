@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pytest
 import torch
@@ -14,7 +13,6 @@ from model.export import default_intrinsics
 from model.flops import count_parameters
 from model.tinydetr_pose import build_model
 
-REFERENCE_KEYS = Path("/work/shared/reference/lwdetr_tiny_state_dict.txt")
 COCO_CONFIG = tiny(num_classes=91, class_names=tuple(f"coco_{i}" for i in range(91)))
 OUTPUT_KEYS = (
     "pred_logits",
@@ -25,14 +23,6 @@ OUTPUT_KEYS = (
     "pred_log_depth",
     "pred_translations",
 )
-
-
-def reference_shapes() -> dict[str, tuple[int, ...]]:
-    shapes = {}
-    for line in REFERENCE_KEYS.read_text().splitlines():
-        key, shape = line.split("\t")
-        shapes[key] = tuple(int(s) for s in shape.strip("()").split(",") if s.strip())
-    return shapes
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +43,9 @@ def test_inference_count_equals_a_single_group_build():
     assert count_parameters(single).training == count_parameters(build_model(COCO_CONFIG)).inference
 
 
-@pytest.mark.skipif(not REFERENCE_KEYS.is_file(), reason="reference key list not available")
-def test_state_dict_keys_and_shapes_are_lwdetrs(coco_model):
+def test_state_dict_keys_and_shapes_are_lwdetrs(coco_model, lwdetr_tiny_shapes):
     ours = {k: tuple(v.shape) for k, v in coco_model.state_dict().items()}
-    expected = reference_shapes()
+    expected = lwdetr_tiny_shapes
     assert len(expected) == 381
     assert {k: ours[k] for k in expected if k in ours} == expected
     assert sorted(set(ours) - set(expected)) == sorted(k for k in ours if k.startswith("pose_heads."))

@@ -20,6 +20,7 @@ from model.checkpoint import save_checkpoint
 from model.config import PoseHeadConfig, tiny
 from model.errors import CheckpointError, ConfigError
 from model.tinydetr_pose import build_model
+from tests.bop_fixtures import make_bop_dataset
 from training.config import OptimConfig, load_config, resumed_config
 from training.loop import initialise_weights, resize_batch
 from training.optim import build_optimizer, lr_factor, parameter_groups
@@ -29,7 +30,6 @@ CI_CONFIG = REPO / "configs" / "ci.yaml"
 ENTRY = textwrap.dedent(
     """
     import argparse, sys
-    sys.path.insert(0, {repo!r})
     from training import train_command
     parser = argparse.ArgumentParser()
     train_command.register(parser.add_subparsers())
@@ -41,9 +41,6 @@ ENTRY = textwrap.dedent(
 
 @pytest.fixture(scope="module")
 def fixture_data(tmp_path_factory) -> Path:
-    sys.path.insert(0, str(REPO / "tests"))
-    from bop_fixtures import make_bop_dataset
-
     root = tmp_path_factory.mktemp("bop") / "data"
     make_bop_dataset(root, split="train", images_per_scene=4, image_hw=(120, 160), separated=True)
     return root
@@ -51,7 +48,7 @@ def fixture_data(tmp_path_factory) -> Path:
 
 def _entry(tmp_path: Path) -> Path:
     script = tmp_path / "train_entry.py"
-    script.write_text(ENTRY.format(repo=str(REPO)))
+    script.write_text(ENTRY)
     return script
 
 

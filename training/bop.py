@@ -30,7 +30,6 @@ MM_PER_M = 1000.0
 DEFAULT_NUM_POINTS = 512
 IMAGE_FOLDERS = ("rgb", "gray")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif")
-RESOURCES = Path(__file__).resolve().parent / "resources"
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -583,11 +582,21 @@ YCBV_PRESETS: dict[str, YcbvPreset] = {
 }
 
 
-def ycbv_keyframes(path: Path | None = None) -> list[tuple[int, int]]:
-    """The 2,949 PoseCNN test keyframes as (scene_id, im_id), from the shipped keyframe.txt."""
-    path = path or RESOURCES / "ycbv" / "keyframe.txt"
+# PoseCNN's keyframe list is not part of BOP's YCB-V download: it comes with YCB_Video_toolbox, and the
+# `test_keyframe` preset reads it from the dataset root unless given another path.
+YCBV_KEYFRAMES_FILE = "keyframe.txt"
+YCBV_KEYFRAMES_SOURCE = "https://github.com/yuxng/YCB_Video_toolbox (keyframe.txt)"
+
+
+def ycbv_keyframes(path: str | Path) -> list[tuple[int, int]]:
+    """The 2,949 PoseCNN test keyframes as (scene_id, im_id), from YCB_Video_toolbox's `keyframe.txt`."""
+    path = Path(path)
     if not path.is_file():
-        raise DatasetError(path, "file not found")
+        raise DatasetError(
+            path,
+            f"PoseCNN's keyframe list not found: get it from {YCBV_KEYFRAMES_SOURCE} and put it there, "
+            "or give its path",
+        )
     pairs = []
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         line = line.strip()
@@ -602,9 +611,16 @@ def ycbv_keyframes(path: Path | None = None) -> list[tuple[int, int]]:
 
 
 def ycbv_records(
-    dataset: BopDataset, preset: str, min_visib_fract: float | None = None, targets_path: Path | None = None
+    dataset: BopDataset,
+    preset: str,
+    min_visib_fract: float | None = None,
+    targets_path: Path | None = None,
+    keyframes_path: str | Path | None = None,
 ) -> list[ImageRecord]:
-    """Records of a YCB-V preset: train_real, train_synt, train_pbr, test_keyframe or test_bop19."""
+    """Records of a YCB-V preset: train_real, train_synt, train_pbr, test_keyframe or test_bop19.
+
+    `test_keyframe` reads PoseCNN's keyframe list from `keyframes_path`, by default `ROOT/keyframe.txt`.
+    """
     if preset not in YCBV_PRESETS:
         raise DatasetError(
             dataset.root, f"unknown YCB-V preset {preset!r}; choose from {', '.join(YCBV_PRESETS)}"
@@ -612,7 +628,7 @@ def ycbv_records(
     spec = YCBV_PRESETS[preset]
     images: list[tuple[int, int]] | None = None
     if spec.images == "keyframes":
-        images = ycbv_keyframes()
+        images = ycbv_keyframes(keyframes_path or dataset.root / YCBV_KEYFRAMES_FILE)
     elif spec.images == "bop19":
         images = sorted({(t.scene_id, t.im_id) for t in dataset.targets_bop19(targets_path)})
     available = set(dataset.scene_ids(spec.split))
