@@ -59,15 +59,7 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         metavar="PT",
         help="also write the deployable checkpoint of --weights: query group 0 only, float16 storage",
     )
-    parser.add_argument(
-        "--validate",
-        type=Path,
-        metavar="DATA",
-        help="BOP dataset root: evaluate the engine and the checkpoint on --validate-split and fail when the "
-        "engine's ADD-S AUC is more than --max-auc-drop below PyTorch's (needs --weights)",
-    )
-    parser.add_argument("--validate-split", default="test", help="split of --validate (default: test)")
-    parser.add_argument("--max-auc-drop", type=float, default=0.5, help="allowed AUC drop in points")
+    # `--validate DATA` (the engine scored against its checkpoint) is added by training/export_command.py.
     parser.set_defaults(run=run_export)
 
 
@@ -126,8 +118,6 @@ def _input_hw(args: argparse.Namespace, config) -> tuple[int, int]:
 def run_export(args: argparse.Namespace) -> int:
     from model.export import export_onnx, unsupported_ops
 
-    if args.validate is not None and args.weights is None:
-        raise ConfigError("--validate compares the engine with its checkpoint: give --weights")
     if args.save_inference_checkpoint is not None and args.weights is None:
         raise ConfigError("--save-inference-checkpoint needs --weights")
     if args.ema and args.weights is None:
@@ -157,18 +147,6 @@ def run_export(args: argparse.Namespace) -> int:
     )
     if missing and not args.native_layernorm:
         print(f"warning: ops TensorRT 8.5 lacks: {', '.join(sorted(missing))}")
-    if args.validate is not None:
-        # The one place where the model room's CLI reaches into training: evaluation lives there, and this
-        # import happens only when --validate is asked for (the model library itself never imports training).
-        from training.evaluation.command import validate_onnx_against_torch
-
-        scores = validate_onnx_against_torch(
-            path, args.weights, args.validate, args.validate_split, args.max_auc_drop, ema=args.ema
-        )
-        print(
-            f"validated on {args.validate}/{args.validate_split}: ADD-S AUC torch {scores['torch']:.2f}, "
-            f"onnx {scores['onnx']:.2f} (drop {scores['drop']:.2f} <= {args.max_auc_drop})"
-        )
     return 0
 
 

@@ -336,6 +336,30 @@ def test_torch_and_onnx_predictors_agree_and_validate(tmp_path: Path) -> None:
         command.validate_onnx_against_torch(engine, weights, tmp_path / "toy", "test", max_drop=-1.0)
 
 
+@pytest.mark.slow
+def test_export_validate_command_scores_engine_and_checkpoint(tmp_path: Path, capsys) -> None:
+    import torch
+
+    import tinypose
+    from model.checkpoint import save_checkpoint
+    from model.config import ModelConfig
+    from model.tinydetr_pose import build_model
+
+    make_bop_dataset(tmp_path / "toy", split="test", images_per_scene=2, separated=True)
+    config = ModelConfig(
+        input_height=128, input_width=128, num_classes=3, class_names=("a", "b", "c"), num_queries=30,
+        group_detr=1, num_select=10,
+    )  # fmt: skip
+    torch.manual_seed(0)
+    weights = save_checkpoint(tmp_path / "w.pt", build_model(config).eval(), config, {"obj_ids": [1, 2, 3]})
+    argv = ["export", "--weights", str(weights), "--output", str(tmp_path / "m.onnx"), "--validate"]
+    assert tinypose.main([*argv, str(tmp_path / "toy")]) == 0
+    out = capsys.readouterr().out
+    assert "wrote" in out and f"validated on {tmp_path / 'toy'}/test: ADD-S AUC torch" in out
+    assert tinypose.main([*argv, str(tmp_path / "toy"), "--max-auc-drop", "-1"]) == 2
+    assert "below PyTorch" in capsys.readouterr().err
+
+
 def test_reads_bop_toolkits_sample_result_file(bop19_result_csv: Path) -> None:
     csv_path = bop19_result_csv  # a real BOP19 result file (CNOS + FastSAM + MegaPose on YCB-V)
     predictions = read_results(csv_path)

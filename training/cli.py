@@ -1,7 +1,8 @@
-"""Sub-commands of the training room: synth, check-dataset, train, eval.
+"""Sub-commands of the training room: synth, check-dataset, train, eval, and `export --validate`.
 
 Each command module declares its arguments at import time with argparse only and imports torch, moderngl
-and friends inside its `run` function.
+and friends inside its `run` function. `training.export_command` adds the validation options to the model
+room's `export`, so `tinypose.py` registers the model room first.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ COMMAND_MODULES = (
     "training.check_dataset",
     "training.train_command",
     "training.evaluation.command",
+    "training.export_command",
 )
 
 
