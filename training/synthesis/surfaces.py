@@ -71,10 +71,15 @@ def tiles(rng: np.random.Generator, size: int) -> np.ndarray:
     """A checker or tile pattern in two random colours with grout lines."""
     cells = int(rng.integers(2, 9))
     a, b = rng.integers(0, 256, size=(2, 3))
-    yy, xx = np.mgrid[0:size, 0:size]
     cell = size / cells
-    checker = ((xx // cell + yy // cell) % 2).astype(bool) if rng.random() < 0.6 else np.zeros_like(xx, bool)
+    index = np.arange(size)
+    band = index // cell  # cell index along one axis
+    near = index % cell < max(1.0, 0.04 * cell)  # grout along one axis
+    if rng.random() < 0.6:
+        checker = ((band[:, None] + band[None, :]) % 2).astype(bool)
+    else:
+        checker = np.zeros((size, size), bool)
+    grout = near[:, None] | near[None, :]
     image = np.where(checker[:, :, None], a, b).astype(np.float32)
-    grout = (np.minimum(xx % cell, yy % cell) < max(1.0, 0.04 * cell))[:, :, None]
-    image = np.where(grout, image * 0.6, image)
+    image = np.where(grout[:, :, None], image * 0.6, image)
     return np.clip(image, 0, 255).astype(np.uint8)

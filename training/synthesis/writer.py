@@ -37,11 +37,12 @@ CREDITS = {
 
 def box_of(mask: np.ndarray) -> list[int]:
     """BOP's [x, y, w, h] of a boolean mask, w = xmax - xmin; [-1] * 4 when empty."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
+    import cv2
+
+    x, y, w, h = cv2.boundingRect(np.ascontiguousarray(mask, dtype=np.uint8))  # w = xmax - xmin + 1
+    if w == 0:
         return list(NO_BOX)
-    x0, y0 = int(xs.min()), int(ys.min())
-    return [x0, y0, int(xs.max()) - x0, int(ys.max()) - y0]
+    return [int(x), int(y), int(w) - 1, int(h) - 1]
 
 
 def gt_info(
