@@ -196,15 +196,19 @@ class ImageMaker:
         )
         w, h = self.config.camera.width, self.config.camera.height
         # Instances whose projected box lies inside the image and touches no other box need no extra pass:
-        # nothing can occlude them, so their full mask is their visible mask. Table tops and walls stand
-        # below and behind the objects, so they occlude none.
+        # nothing can occlude them, so their full mask is their visible mask. The table top lies below every
+        # object; a wall can cut the back of one near it, so objects within reach of a wall get the pass.
         boxes = []
         for inst in frame.objects + frame.distractors:
             boxes.append(
                 projected_box(self.vertices[inst.key] * inst.scale, inst.R, inst.t, frame.K, 10 * w, 10 * h)
             )
         visib = [out.instance == i + 1 for i in range(len(frame.objects))]
-        need_pass = [i for i in range(len(frame.objects)) if not _isolated_inside(i, boxes, w, h)]
+        walls = [(s.t, s.R[:, 2]) for s in frame.scenery if s.texture == "wall"]  # a point and the normal
+        near_wall = [any((o.t - p) @ n < self.sampler.radius[o.key] for p, n in walls) for o in frame.objects]
+        need_pass = [
+            i for i in range(len(frame.objects)) if near_wall[i] or not _isolated_inside(i, boxes, w, h)
+        ]
         silhouettes = self.renderer.silhouettes(
             [(frame.objects[i].key, frame.objects[i].R, frame.objects[i].t) for i in need_pass], frame.K
         )
