@@ -3,7 +3,9 @@
     {"format": "tinydetr-pose", "format_version": 1, "model": state_dict,
      "config": ModelConfig.to_dict(), "class_names": [...], "metadata": {...}}
 
-Training checkpoints add their own keys (optimiser, EMA, ...); `load_checkpoint` ignores them.
+Training checkpoints add their own keys (optimiser, EMA, ...); `load_checkpoint` ignores them. Here too:
+what of a checkpoint carries over to a network of another config (`load_for_fine_tuning`) and the deployable
+form (`inference_checkpoint`), both by LW-DETR's key names.
 """
 
 from __future__ import annotations
@@ -180,3 +182,72 @@ def inference_checkpoint(checkpoint: Checkpoint, half: bool = True) -> dict:
         "class_names": list(config.class_names),
         "metadata": {**checkpoint.metadata, "storage": "float16" if half else "float32"},
     }
+
+
+def load_for_fine_tuning(model: torch.nn.Module, checkpoint: Checkpoint, source: object) -> str:
+    """Load into `model` every tensor of `checkpoint` that means the same in `model.config`; returns a
+    one-line report naming `source`.
+
+    Tensors of another shape keep their fresh initialisation (another class count, ...), and so do those whose
+    output changed meaning (`reinterpreted_keys`); the query embeddings carry over group by group
+    (`group_query_tensors`) when the query count per group is the same.
+    """
+    from model.tinydetr_pose import QUERY_TABLES
+
+    config = model.config
+    target = model.state_dict()
+    reinitialised = reinterpreted_keys(checkpoint.config, config, target)
+    state = dict(checkpoint.state_dict)
+    if checkpoint.config.num_queries == config.num_queries:
+        shared_groups = min(checkpoint.config.group_detr, config.group_detr)
+        state.update(group_query_tensors(state, target, shared_groups * config.num_queries))
+    usable = {
+        k: v
+        for k, v in state.items()
+        if k in target and v.shape == target[k].shape and k not in reinitialised
+    }
+    model.load_state_dict(usable, strict=False)
+    report = f"fine-tuning from {source}: loaded {len(usable)} of {len(target)} tensors"
+    if config.group_detr > checkpoint.config.group_detr and all(k in usable for k in QUERY_TABLES):
+        first, last = checkpoint.config.group_detr, config.group_detr - 1
+        groups = f"group {first} starts" if first == last else f"groups {first}-{last} start"
+        report += f" (query {groups} fresh: the checkpoint has {checkpoint.config.group_detr})"
+    if reinitialised:
+        report += f" (kept fresh: {', '.join(sorted(reinitialised))}: the depth parametrisation changed)"
+    return report
+
+
+def group_query_tensors(
+    source: dict[str, torch.Tensor], target: dict[str, torch.Tensor], shared_rows: int
+) -> dict[str, torch.Tensor]:
+    """The source's query embeddings resized to the target's group count.
+
+    An inference checkpoint keeps only query group 0 (all that inference runs), a training one all of its
+    groups. Fine-tuning across group counts keeps the groups both have, so group 0, the one that is
+    exported, starts as trained; groups the source lacks keep their fresh initialisation, as in group DETR
+    (copies of group 0 would stay identical to it: nothing in training tells the groups apart).
+    """
+    from model.tinydetr_pose import QUERY_TABLES
+
+    resized = {}
+    for key in QUERY_TABLES:
+        if key not in source or source[key].shape[1:] != target[key].shape[1:]:
+            continue
+        tensor = target[key].clone()
+        tensor[:shared_rows] = source[key][:shared_rows]
+        resized[key] = tensor
+    return resized
+
+
+def reinterpreted_keys(source: ModelConfig, target: ModelConfig, state_dict: dict) -> set[str]:
+    """Tensors of the source whose output means something else in the target, so they are not loaded.
+
+    Switching `pose.depth_from_box` changes what the depth head's last layer predicts (log depth or log
+    size): its weights would be wrong by the log of the box size, so that layer starts afresh while the
+    rest of the depth head (its features) is kept.
+    """
+    if source.pose.depth_from_box == target.pose.depth_from_box:
+        return set()
+    prefix = "pose_heads.depth_embed.layers."
+    last = max(int(k[len(prefix) :].split(".")[0]) for k in state_dict if k.startswith(prefix))
+    return {k for k in state_dict if k.startswith(f"{prefix}{last}.")}

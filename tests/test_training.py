@@ -22,8 +22,9 @@ from model.errors import CheckpointError, ConfigError
 from model.tinydetr_pose import build_model
 from tests.bop_fixtures import make_bop_dataset
 from training.config import OptimConfig, load_config, resumed_config
-from training.loop import initialise_weights, resize_batch
+from training.init_weights import initialise_weights
 from training.optim import build_optimizer, lr_factor, parameter_groups
+from training.train_data import resize_batch
 
 REPO = Path(__file__).resolve().parents[1]
 CI_CONFIG = REPO / "configs" / "ci.yaml"

@@ -108,7 +108,6 @@ class TorchPredictor:
 
     def __call__(self, image: np.ndarray, K: np.ndarray) -> Detections:
         from model.camera import letterbox
-        from model.postprocess import postprocess
 
         torch = self.torch
         hw = (self.config.input_height, self.config.input_width)
@@ -118,10 +117,25 @@ class TorchPredictor:
         intrinsics = torch.from_numpy(boxed.intrinsics.astype(np.float32)[None])
         with torch.no_grad():
             outputs = self.model(images.to(self.device), intrinsics.to(self.device))
-            result = postprocess(outputs, hw, self.config.num_select)
-        result = {k: v[0].detach().cpu().double().numpy() for k, v in result.items()}
-        return _to_detections(result["scores"], result["labels"].astype(np.int64), result["rotations"],
-                              result["translations"], self.obj_ids, self.min_score)  # fmt: skip
+            return decode_outputs(outputs, hw, self.config.num_select, self.obj_ids, self.min_score)[0]
+
+
+def decode_outputs(
+    outputs: dict, input_hw: tuple[int, int], num_select: int, obj_ids: Sequence[int], min_score: float = 0.0
+) -> list[Detections]:
+    """The network's raw outputs for a batch -> each image's detections (`model.postprocess`, top `num_select`
+    over queries and classes; class index c is object `obj_ids[c]`). Used by the predictors and by training's
+    validation."""
+    from model.postprocess import postprocess
+
+    result = postprocess(outputs, input_hw, num_select)
+    result = {k: v.detach().cpu().double().numpy() for k, v in result.items()}
+    scores, labels = result["scores"], result["labels"].astype(np.int64)
+    rotations, translations = result["rotations"], result["translations"]
+    return [
+        _to_detections(scores[b], labels[b], rotations[b], translations[b], obj_ids, min_score)
+        for b in range(scores.shape[0])
+    ]
 
 
 def predict_records(
