@@ -21,6 +21,7 @@ from model.config import PoseHeadConfig, tiny
 from model.errors import CheckpointError, ConfigError
 from model.tinydetr_pose import build_model
 from tests.bop_fixtures import make_bop_dataset
+from training.augment import AugmentConfig, GeometricConfig
 from training.config import OptimConfig, load_config, resumed_config
 from training.init_weights import initialise_weights
 from training.optim import build_optimizer, lr_factor, parameter_groups
@@ -76,6 +77,30 @@ def test_config_overrides_and_unknown_keys(tmp_path):
     resolved = tmp_path / "resolved.yaml"
     resolved.write_text(config.to_yaml())
     assert load_config(resolved) == config
+
+
+def test_augmentation_is_configurable_from_the_yaml(tmp_path):
+    assert load_config(CI_CONFIG).data.augment == AugmentConfig(enabled=False)  # `augment: false`
+    assert load_config(None, ["data.augment=true"]).data.augment == AugmentConfig()
+    (tmp_path / "augment.yaml").write_text(
+        "data:\n  augment:\n    photometric: {p_jpeg: 0.0, blur_sigma: [0.5, 1.0]}\n"
+        "    geometric: {scale: [0.9, 1.1]}\n"
+    )
+    config = load_config(tmp_path / "augment.yaml", ["data.augment.geometric.p=0.5"])
+    augment = config.data.augment
+    assert augment.enabled and augment.photometric.p_jpeg == 0.0
+    assert augment.photometric.blur_sigma == (0.5, 1.0)
+    assert augment.geometric == GeometricConfig(p=0.5, scale=(0.9, 1.1))
+    # a field of a section given as true/false, and the resolved config reads back the same
+    assert load_config(CI_CONFIG, ["data.augment.geometric.p=0.5"]).data.augment.geometric.p == 0.5
+    (tmp_path / "resolved.yaml").write_text(config.to_yaml())
+    assert load_config(tmp_path / "resolved.yaml") == config
+    with pytest.raises(ConfigError, match="data.augment.photometric.p_colour"):
+        load_config(None, ["data.augment.photometric.p_colour=1"])
+    # a run saved with `augment: true` resumes unchanged
+    saved = load_config(None).to_dict()
+    saved["data"]["augment"] = True
+    assert resumed_config(saved, ["epochs=3"])[1] == ["epochs"]
 
 
 def test_parameter_groups_follow_lwdetr():

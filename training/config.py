@@ -4,7 +4,9 @@ Every section is a dataclass; unknown keys, in the file or in an override, raise
 dotted key, so a typo never trains silently with a default. Overrides use dotted paths into the YAML tree
 (`optim.lr=2e-4`, `model.group_detr=3`, `data.train_splits=[train_synt,train_pbr]`), their values parsed as
 YAML and then converted to the field's type. The `model` section is a `ModelConfig`: a `preset` name
-(default `tiny`) plus any of its fields, nested ones included (`model.encoder.depth=2`).
+(default `tiny`) plus any of its fields, nested ones included (`model.encoder.depth=2`). A section with an
+`enabled` switch (`data.augment`, `ema`) may also be given as just `true` or `false`, which sets the switch
+and leaves the rest at its defaults (`data.augment: false`, then `data.augment.geometric.p=0.5` still works).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import yaml
 
 from model.config import ModelConfig, preset
 from model.errors import ConfigError
+from training.augment import AugmentConfig
 from training.losses import LossConfig
 from training.matcher import MatcherConfig
 
@@ -48,7 +51,9 @@ class DataConfig:
     max_val_images: int = 0
     min_visib_fract: float = 0.1
     num_points: int = 512
-    augment: bool = True
+    # The training augmentation (training/augment.py): true, false, or a mapping of AugmentConfig fields
+    # (`{photometric: {p_jpeg: 0.0}, geometric: {scale: [0.8, 1.25]}}`).
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
     workers: int = 2
 
 
@@ -200,6 +205,8 @@ def apply_override(data: dict[str, Any], override: str) -> None:
     parts = key.strip().split(".")
     node = data
     for part in parts[:-1]:
+        if isinstance(node.get(part), bool):  # a switched section given as true/false
+            node[part] = {"enabled": node[part]}
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
             raise ConfigError(f"override {override!r}: {part} is not a section")
@@ -215,7 +222,7 @@ def config_from_dict(data: dict[str, Any]) -> TrainConfig:
 
 def _build(cls: type, data: Any, prefix: str) -> Any:
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix or 'config'}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - fields)
@@ -234,6 +241,8 @@ def _convert(kind: Any, value: Any, key: str) -> Any:
     if kind is ModelConfig:
         return _model_config(value, key)
     if dataclasses.is_dataclass(kind):
+        if isinstance(value, bool) and "enabled" in {f.name for f in dataclasses.fields(kind)}:
+            return kind(enabled=value)
         return _build(kind, value, key + ".")
     origin = typing.get_origin(kind)
     if origin is tuple:

@@ -36,7 +36,6 @@ class DataBundle:
 
 def build_data(config: TrainConfig) -> DataBundle:
     """The BOP training and validation datasets of the config (objects outside `data.objects` ignored)."""
-    from training.augment import AugmentConfig
     from training.bop import BopDataset
     from training.data import PoseDataset, label_map_from_obj_ids
 
@@ -65,8 +64,9 @@ def build_data(config: TrainConfig) -> DataBundle:
         records = records[: data.max_train_images]
     if not records:
         raise DatasetError(data.root, f"no training images with objects in splits {list(data.train_splits)}")
-    augment = AugmentConfig() if data.augment else AugmentConfig(enabled=False)
-    train = PoseDataset(records, models, config.model, augment=augment, label_map=label_map, seed=config.seed)
+    train = PoseDataset(
+        records, models, config.model, augment=data.augment, label_map=label_map, seed=config.seed
+    )
     val, val_records = None, []
     if data.val_split:
         # Evaluation keeps every instance (the metric decides what counts), like `tinypose eval`.
