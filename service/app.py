@@ -32,6 +32,7 @@ from starlette.formparsers import MultiPartException
 from model.errors import ConfigError
 from service import schemas
 from service.batching import InferenceScheduler
+from service.demo import add_demo_routes
 from service.draining import Drain, DrainMiddleware
 from service.engine import Engine, EngineMetadata, load_engine
 from service.errors import OverloadedError, RequestError
@@ -492,6 +493,7 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
         return Response(state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
     _add_kserve_routes(app, state, protected, auth_errors, auth_extra)
+    add_demo_routes(app, settings)  # GET /, the browser page (off with demo_page=false)
     return app
 
 

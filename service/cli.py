@@ -42,6 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     serve.add_argument("--drain-timeout", type=float, dest="drain_timeout_s",
                        help="on SIGTERM, seconds for the requests inside to finish (default 10)")  # fmt: skip
+    serve.add_argument("--demo-page", action=argparse.BooleanOptionalAction, default=None,
+                       help="the browser demo page at GET / (default on; off in production)")  # fmt: skip
     serve.add_argument("--log-level", default="info")
     serve.set_defaults(run=run_serve)
 
@@ -83,6 +85,7 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         batch_timeout_ms=args.batch_timeout_ms,
         fast_jpeg_decode=args.fast_jpeg_decode,
         drain_timeout_s=args.drain_timeout_s,
+        demo_page=args.demo_page,
     )
 
 

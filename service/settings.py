@@ -65,6 +65,11 @@ class ServiceSettings(BaseSettings):
         description="On SIGTERM: how long the requests already inside may take to be answered while new "
         "work gets 503 and /readyz says draining, before the listener closes (service/draining.py).",
     )
+    demo_page: bool = Field(
+        True,
+        description="Serve the browser demo page at GET / (static files in service/static/, outside the API "
+        "contract); false in production.",
+    )
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
 

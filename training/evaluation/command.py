@@ -61,6 +61,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "default threshold): precision, recall, and per instance its best detection's score, IoU and ADD-S",
     )
     parser.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="with --served: precision and recall of the served answer at thresholds 0.05-0.95 and the "
+        "threshold to serve (highest recall at precision >= 0.9); run it on a validation split",
+    )
+    parser.add_argument(
         "--error-budget",
         action="store_true",
         help="also the ADD-S AUC with true depth, centre, translation or rotation swapped in: which head "
@@ -132,6 +138,18 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
               f"recall {served.recall:.3f} ({served.true_positives} of {served.detections} detections "
               f"right, {served.instances} instances, IoU >= 0.5)")  # fmt: skip
         summary["served"] = served.to_dict()
+        if args.calibrate:
+            from training.evaluation.served import choose_threshold, threshold_sweep
+
+            sweep = threshold_sweep(data.records, data.models, answers)
+            for point in sweep:
+                print(f"threshold {point.threshold:.2f}: precision {point.precision:.3f}, "
+                      f"recall {point.recall:.3f}")  # fmt: skip
+            chosen = choose_threshold(sweep)
+            print(f"threshold to serve: {chosen.threshold:.2f} (precision {chosen.precision:.3f}, "
+                  f"recall {chosen.recall:.3f}); set it with tinypose export --score-threshold")  # fmt: skip
+            summary["served"]["calibration"] = {"chosen": chosen.threshold,
+                                                "sweep": [vars(p) for p in sweep]}  # fmt: skip
     if args.error_budget:
         from training.evaluation.error_budget import error_budget, error_budget_json, format_error_budget
 

@@ -95,16 +95,20 @@ def xywh_to_xyxy(box: Sequence[int]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ServedAnswers:
-    """Each record's answer at threshold 0, the engine's objects and its default threshold."""
+    """Each record's answer at threshold 0, the engine's objects and its default threshold (what a request
+    without score_threshold gets: `tinypose.score_threshold` in the engine metadata, else 0.5)."""
 
     answers: list[list[ServedDetection]]
     obj_ids: tuple[int, ...]
     default_threshold: float
 
 
-def serve_records(engine_path: str | Path, records: Sequence[Any], **options: Any) -> ServedAnswers:
+def serve_records(
+    engine_path: str | Path, records: Sequence[Any], suppress_duplicates: bool = True, **options: Any
+) -> ServedAnswers:
     """The service's answer (default options, threshold 0 unless given) for each record's image file,
-    through the service's own pipeline."""
+    through the service's own pipeline; `suppress_duplicates=False` turns the duplicate suppression off,
+    other keywords are further `service.pipeline.PredictOptions` fields."""
     from service.engine import load_engine
     from service.pipeline import LocalPredictor, PredictOptions
 
@@ -112,8 +116,9 @@ def serve_records(engine_path: str | Path, records: Sequence[Any], **options: An
     meta = local.engine.metadata
     if meta.obj_ids is None:
         raise ValueError(f"{engine_path}: the engine's metadata names no BOP object ids")
-    default_threshold = PredictOptions().score_threshold
-    options = PredictOptions(**{"score_threshold": 0.0, **options})
+    options = PredictOptions(
+        **{"score_threshold": 0.0, "suppress_duplicates": suppress_duplicates, **options}
+    )
     answers = []
     for record in records:
         response = local.predict(record.rgb_path.read_bytes(), record.K, options)
@@ -122,7 +127,7 @@ def serve_records(engine_path: str | Path, records: Sequence[Any], **options: An
                             np.asarray(d.rotation, dtype=np.float64), np.asarray(d.translation_m))
             for d in response.detections
         ])  # fmt: skip
-    return ServedAnswers(answers, tuple(meta.obj_ids), default_threshold)
+    return ServedAnswers(answers, tuple(meta.obj_ids), meta.score_threshold)
 
 
 def score_answers(
@@ -192,3 +197,34 @@ def format_instances(reports: Sequence[InstanceReport], names: dict[int, str]) -
             f"{score:>6} {r.iou:5.2f} {adds:>9} {frac:>8}"
         )
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class ThresholdPoint:
+    threshold: float
+    precision: float
+    recall: float
+
+
+def threshold_sweep(
+    records: Sequence[Any],
+    models: dict[int, Any],
+    served: ServedAnswers,
+    thresholds: Sequence[float] = tuple(round(0.05 * k, 2) for k in range(1, 20)),
+) -> list[ThresholdPoint]:
+    """Precision and recall of the served answer at each threshold (answers served once at 0)."""
+    out = []
+    for threshold in thresholds:
+        scores = score_answers(records, models, served, threshold)
+        out.append(ThresholdPoint(float(threshold), scores.precision, scores.recall))
+    return out
+
+
+def choose_threshold(sweep: Sequence[ThresholdPoint], min_precision: float = 0.9) -> ThresholdPoint:
+    """The threshold to serve by default: the highest recall among those with at least `min_precision`
+    (the lowest such threshold on ties; an empty answer does not count), else the best F1. Calibrate on a
+    validation split, not on the test."""
+    good = [p for p in sweep if p.precision >= min_precision and p.recall > 0]
+    if good:
+        return max(good, key=lambda p: (p.recall, -p.threshold))
+    return max(sweep, key=lambda p: 2 * p.precision * p.recall / max(p.precision + p.recall, 1e-9))
