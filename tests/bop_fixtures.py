@@ -21,6 +21,8 @@ import cv2
 import numpy as np
 import trimesh
 
+from model.rotations import random_rotation
+
 SUBPIXEL_BITS = 4
 
 
@@ -184,19 +186,6 @@ def bbox_xywh(mask: np.ndarray) -> list[int]:
     if len(xs) == 0:
         return [-1, -1, -1, -1]
     return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @dataclass

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from model import camera
-from tests.bop_fixtures import random_rotation
+from model.rotations import random_rotation
 
 
 @pytest.mark.parametrize(

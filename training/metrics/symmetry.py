@@ -12,20 +12,7 @@ from typing import Any
 
 import numpy as np
 
-
-def axis_angle_matrix(angle: float, axis: np.ndarray) -> np.ndarray:
-    """Rotation by `angle` radians about the unit direction of `axis` (Rodrigues' formula)."""
-    direction = np.asarray(axis, dtype=np.float64)
-    direction = direction / np.linalg.norm(direction)
-    sin, cos = math.sin(angle), math.cos(angle)
-    cross = np.array(
-        [
-            [0.0, -direction[2], direction[1]],
-            [direction[2], 0.0, -direction[0]],
-            [-direction[1], direction[0], 0.0],
-        ]
-    )
-    return np.diag([cos, cos, cos]) + np.outer(direction, direction) * (1.0 - cos) + cross * sin
+from model.rotations import axis_angle_matrix
 
 
 def symmetry_transformations(model_info: dict[str, Any], max_sym_disc_step: float = 0.01) -> list[dict]:
@@ -48,7 +35,7 @@ def symmetry_transformations(model_info: dict[str, Any], max_sym_disc_step: floa
         steps = int(math.ceil(math.pi / max_sym_disc_step))
         step_angle = 2.0 * math.pi / steps
         for index in range(steps):
-            R = axis_angle_matrix(index * step_angle, axis)
+            R = axis_angle_matrix(axis, index * step_angle)
             continuous.append({"R": R, "t": -R @ offset + offset})
 
     if not continuous:
