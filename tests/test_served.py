@@ -1,0 +1,85 @@
+"""Scoring the service's answers as a user sees them: precision, recall, the per-instance report, and the
+choice of the threshold to serve."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from training.evaluation.served import (
+    ServedAnswers,
+    ServedDetection,
+    ThresholdPoint,
+    box_iou,
+    choose_threshold,
+    score_answers,
+    threshold_sweep,
+    xywh_to_xyxy,
+)
+
+
+def _instance(obj_id: int, box: tuple[int, int, int, int], z: float = 1.0):
+    return SimpleNamespace(
+        obj_id=obj_id, bbox_visib=box, visib_fract=1.0, R=np.eye(3), t_m=np.array([0, 0, z])
+    )
+
+
+def _detection(obj_id: int, score: float, box: tuple[float, float, float, float], z: float = 1.0):
+    return ServedDetection(obj_id, score, np.array(box, float), np.eye(3), np.array([0.0, 0.0, z]))
+
+
+MODELS = {
+    1: SimpleNamespace(points_m=np.array([[0.05, 0, 0], [-0.05, 0, 0]]), diameter_m=0.1),
+    2: SimpleNamespace(points_m=np.array([[0, 0.05, 0], [0, -0.05, 0]]), diameter_m=0.1),
+}
+RECORDS = [
+    SimpleNamespace(
+        scene_id=0, im_id=0, instances=[_instance(1, (10, 10, 39, 39)), _instance(2, (100, 10, 39, 19))]
+    ),
+    SimpleNamespace(
+        scene_id=0, im_id=1, instances=[_instance(1, (50, 50, 19, 19)), _instance(3, (0, 0, 9, 9))]
+    ),
+]
+
+
+def test_box_helpers() -> None:
+    assert box_iou(np.array([0, 0, 10, 10.0]), np.array([5, 0, 15, 10.0])) == pytest.approx(1 / 3)
+    np.testing.assert_array_equal(xywh_to_xyxy((10, 20, 9, 4)), [10, 20, 20, 25])  # BOP's w = xmax - xmin
+
+
+def test_precision_recall_and_the_per_instance_report() -> None:
+    answers = [
+        [
+            _detection(1, 0.9, (10, 10, 50, 50)),  # right
+            _detection(1, 0.8, (12, 10, 50, 50)),  # duplicate of the same object: a false positive
+            _detection(2, 0.3, (100, 10, 140, 30), z=1.02),  # right, low score
+        ],
+        [_detection(2, 0.7, (50, 50, 70, 70))],  # wrong class at object 1's place
+    ]
+    served = ServedAnswers(answers, obj_ids=(1, 2), default_threshold=0.5)  # object 3 is not the engine's
+    scores = score_answers(RECORDS, MODELS, served)  # at 0.5: 3 detections, 1 right; 3 known instances
+    assert (scores.detections, scores.true_positives, scores.instances) == (3, 1, 3)
+    assert scores.precision == pytest.approx(1 / 3) and scores.recall == pytest.approx(1 / 3)
+    low = score_answers(RECORDS, MODELS, served, threshold=0.2)
+    assert low.true_positives == 2 and low.recall == pytest.approx(2 / 3)
+    by_object = {(r.im_id, r.obj_id): r for r in scores.per_instance}
+    assert set(by_object) == {(0, 1), (0, 2), (1, 1)}
+    assert by_object[(0, 1)].found and by_object[(0, 1)].score == 0.9
+    assert by_object[(0, 2)].score == 0.3 and by_object[(0, 2)].adds_m == pytest.approx(0.02)
+    assert by_object[(0, 2)].adds_over_diameter == pytest.approx(0.2)
+    assert by_object[(1, 1)].score is None and not by_object[(1, 1)].found  # no detection of that object
+
+
+def test_the_threshold_to_serve() -> None:
+    sweep = [ThresholdPoint(0.1, 0.6, 0.95), ThresholdPoint(0.3, 0.92, 0.85), ThresholdPoint(0.5, 0.97, 0.6),
+             ThresholdPoint(0.9, 1.0, 0.0)]  # fmt: skip
+    assert choose_threshold(sweep).threshold == 0.3  # highest recall at precision >= 0.9
+    assert choose_threshold(sweep, min_precision=0.95).threshold == 0.5
+    # None qualifies (the empty answer at 0.9 does not count): the best F1, 0.88 at 0.3 against 0.74 at 0.1.
+    assert choose_threshold(sweep, min_precision=0.99).threshold == 0.3
+    assert choose_threshold(sweep[:1] + sweep[2:], min_precision=0.99).threshold == 0.5
+    served = ServedAnswers([[_detection(1, 0.9, (10, 10, 50, 50))], []], (1, 2), 0.5)
+    points = threshold_sweep(RECORDS, MODELS, served, thresholds=(0.5, 0.95))
+    assert [(p.precision, p.recall) for p in points] == [(1.0, pytest.approx(1 / 3)), (1.0, 0.0)]
