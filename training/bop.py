@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from model.errors import DatasetError
+from training.mesh_geometry import sample_surface_points
 
 MM_PER_M = 1000.0
 DEFAULT_NUM_POINTS = 512
@@ -221,17 +222,6 @@ def load_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if len(vertices) == 0 or len(faces) == 0:
         raise DatasetError(path, "mesh has no vertices or faces")
     return vertices, faces
-
-
-def sample_surface_points(
-    vertices: np.ndarray, faces: np.ndarray, count: int = DEFAULT_NUM_POINTS, seed: int = 0
-) -> np.ndarray:
-    """Exactly `count` points uniformly on the surface (area-weighted), reproducible for a seed."""
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    points, _ = trimesh.sample.sample_surface(mesh, int(count), seed=int(seed))
-    return np.asarray(points, dtype=np.float64)
 
 
 # ----------------------------------------------------------------------------------------------------------

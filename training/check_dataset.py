@@ -181,6 +181,7 @@ def check_dataset(config: CheckConfig) -> Report:
 
 def _check_models(dataset: BopDataset, report: Report) -> dict[int, ObjectModel]:
     from model.errors import DatasetError
+    from training.mesh_geometry import mesh_diameter
 
     models: dict[int, ObjectModel] = {}
     info_path = dataset.models_path / "models_info.json"
@@ -193,7 +194,7 @@ def _check_models(dataset: BopDataset, report: Report) -> dict[int, ObjectModel]
         report.count("models")
         models[obj_id] = model
         info = dataset.models_info[obj_id]
-        hull_diameter = _vertex_diameter(model.vertices_mm)
+        hull_diameter = mesh_diameter(model.vertices_mm)
         ratio = hull_diameter / float(info["diameter"])
         if not 0.95 <= ratio <= 1.05:
             hint = ""
@@ -216,20 +217,6 @@ def _check_models(dataset: BopDataset, report: Report) -> dict[int, ObjectModel]
                     )
         _check_symmetries(obj_id, model, info_path, report)
     return models
-
-
-def _vertex_diameter(vertices: np.ndarray) -> float:
-    """Largest distance between two vertices (over the convex hull's vertices when there are many)."""
-    points = vertices
-    if len(points) > 2000:
-        from scipy.spatial import ConvexHull
-
-        points = points[ConvexHull(points).vertices]
-    best = 0.0
-    for start in range(0, len(points), 1024):
-        chunk = points[start : start + 1024]
-        best = max(best, float(np.linalg.norm(chunk[:, None] - points[None], axis=-1).max()))
-    return best
 
 
 def _check_symmetries(obj_id: int, model: ObjectModel, info_path: Path, report: Report) -> None:
