@@ -54,11 +54,6 @@ def scale_translate(sx: float, sy: float, tx: float = 0.0, ty: float = 0.0) -> n
     return np.array([[sx, 0.0, tx], [0.0, sy, ty], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
-def crop_transform(x0: float, y0: float) -> np.ndarray:
-    """A crop whose top-left corner is (x0, y0) in the source image."""
-    return scale_translate(1.0, 1.0, -x0, -y0)
-
-
 def letterbox_transform(
     src_hw: tuple[int, int], dst_hw: tuple[int, int]
 ) -> tuple[np.ndarray, tuple[int, int]]:
@@ -148,9 +143,6 @@ class Letterboxed:
     def boxes_to_original(self, boxes_xyxy: np.ndarray) -> np.ndarray:
         """Map xyxy boxes in network-input pixels back to the original image."""
         return transform_boxes_xyxy(boxes_xyxy, invert_affine(self.transform))
-
-    def points_to_original(self, points_xy: np.ndarray) -> np.ndarray:
-        return transform_points(points_xy, invert_affine(self.transform))
 
 
 def letterbox(image: np.ndarray, K: np.ndarray, dst_hw: tuple[int, int]) -> Letterboxed:

@@ -10,9 +10,7 @@ pixels, so the predicted R and t (camera frame of the input K') are the pose in 
 
 from __future__ import annotations
 
-import json
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -54,15 +52,14 @@ class OnnxPredictor:
             self.session = ort.InferenceSession(str(self.path), providers=["CPUExecutionProvider"])
         except Exception as err:  # onnxruntime raises its own exception types for corrupt graphs
             raise CheckpointError(self.path, f"cannot load ONNX model: {err}") from None
-        meta = self.session.get_modelmeta().custom_metadata_map
-        try:
-            self.input_hw = (int(meta["tinypose.input_height"]), int(meta["tinypose.input_width"]))
-            self.mean = json.loads(meta["tinypose.image_mean"])
-            self.std = json.loads(meta["tinypose.image_std"])
-        except (KeyError, ValueError) as err:
-            raise CheckpointError(self.path, f"missing or malformed tinypose metadata: {err}") from None
+        # The metadata as the service reads and validates it (the engine contract's one reader).
+        from service.engine import parse_metadata
+
+        meta = parse_metadata(self.session.get_modelmeta().custom_metadata_map, self.path)
+        self.input_hw = meta.input_hw
+        self.mean, self.std = list(meta.image_mean), list(meta.image_std)
         # The engine's own class -> object id map (written by `tinypose export`) wins over the dataset's.
-        self.obj_ids = json.loads(meta["tinypose.obj_ids"]) if "tinypose.obj_ids" in meta else list(obj_ids)
+        self.obj_ids = list(meta.obj_ids) if meta.obj_ids is not None else list(obj_ids)
         self.min_score = min_score
 
     def __call__(self, image: np.ndarray, K: np.ndarray) -> Detections:
@@ -165,10 +162,3 @@ def csv_predictions(path: str | Path, records: Iterable[Any] | None = None) -> l
         return predictions
     wanted = {(r.scene_id, r.im_id) for r in records}
     return [p for p in predictions if (p.scene_id, p.im_id) in wanted]
-
-
-def group_by_image(predictions: Iterable[Prediction]) -> dict[tuple[int, int], list[Prediction]]:
-    grouped: dict[tuple[int, int], list[Prediction]] = defaultdict(list)
-    for p in predictions:
-        grouped[(p.scene_id, p.im_id)].append(p)
-    return grouped
