@@ -38,8 +38,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif")
 
 
 @dataclass(frozen=True)
-class ObjectModel:
-    """One object: its mesh (mm, as stored), its sampled surface points and symmetries (metres)."""
+class BopObject:
+    """One object of a BOP dataset: its mesh (mm, as stored), its sampled surface points and symmetries
+    (metres)."""
 
     obj_id: int
     vertices_mm: np.ndarray  # (V, 3) float64
@@ -103,8 +104,8 @@ class Instance:
 
 
 @dataclass(frozen=True)
-class ImageRecord:
-    """One image with its camera and (possibly filtered) instances."""
+class BopImage:
+    """One image of a BOP split: its files, its camera and its (possibly filtered) instances."""
 
     split: str
     scene_id: int
@@ -244,7 +245,7 @@ class BopDataset:
             raise DatasetError(self.root, f"not a BOP dataset: no {wanted}")
         self.models_path = found[0]
         self.models_info = load_models_info(self.models_path / "models_info.json")
-        self._models: dict[tuple[int, int], dict[int, ObjectModel]] = {}
+        self._models: dict[tuple[int, int], dict[int, BopObject]] = {}
 
     # -- models ---------------------------------------------------------------------------------------------
 
@@ -255,14 +256,14 @@ class BopDataset:
     def model_path(self, obj_id: int) -> Path:
         return self.models_path / f"obj_{obj_id:06d}.ply"
 
-    def models(self, num_points: int = DEFAULT_NUM_POINTS, seed: int = 0) -> dict[int, ObjectModel]:
+    def models(self, num_points: int = DEFAULT_NUM_POINTS, seed: int = 0) -> dict[int, BopObject]:
         """Every object of models_info.json, with `num_points` surface samples each (cached)."""
         key = (int(num_points), int(seed))
         if key not in self._models:
             self._models[key] = {obj_id: self.load_model(obj_id, num_points, seed) for obj_id in self.obj_ids}
         return self._models[key]
 
-    def load_model(self, obj_id: int, num_points: int = DEFAULT_NUM_POINTS, seed: int = 0) -> ObjectModel:
+    def load_model(self, obj_id: int, num_points: int = DEFAULT_NUM_POINTS, seed: int = 0) -> BopObject:
         """One object (uncached); its points use the seed (seed, obj_id), so each object has its own draw."""
         if obj_id not in self.models_info:
             raise DatasetError(self.models_path / "models_info.json", f"no entry for object {obj_id}")
@@ -270,7 +271,7 @@ class BopDataset:
         path = self.model_path(obj_id)
         vertices, faces = load_mesh(path)
         points = sample_surface_points(vertices, faces, num_points, seed * 100003 + obj_id) / MM_PER_M
-        return ObjectModel(
+        return BopObject(
             obj_id=obj_id,
             vertices_mm=vertices,
             faces=faces,
@@ -314,7 +315,7 @@ class BopDataset:
         images: Iterable[tuple[int, int]] | None = None,
         min_visib_fract: float = 0.0,
         keep_empty: bool = True,
-    ) -> list[ImageRecord]:
+    ) -> list[BopImage]:
         """The images of a split, optionally restricted to some scenes and to (scene_id, im_id) pairs.
 
         Instances with visib_fract < min_visib_fract are left out (a negative value keeps all); images left
@@ -328,7 +329,7 @@ class BopDataset:
         scene_list = sorted(set(scenes)) if scenes is not None else self.scene_ids(split)
         if wanted_images is not None:
             scene_list = [s for s in scene_list if s in wanted_images]
-        records: list[ImageRecord] = []
+        records: list[BopImage] = []
         for scene_id in scene_list:
             selected = wanted_images.get(scene_id) if wanted_images is not None else None
             for record in self.scene_records(split, scene_id, selected, min_visib_fract):
@@ -342,7 +343,7 @@ class BopDataset:
         scene_id: int,
         im_ids: set[int] | None = None,
         min_visib_fract: float = 0.0,
-    ) -> list[ImageRecord]:
+    ) -> list[BopImage]:
         """Parse one scene's three JSON files into image records (see `records`)."""
         scene = self.scene_path(split, scene_id)
         if not scene.is_dir():
@@ -388,7 +389,7 @@ class BopDataset:
             if min_visib_fract > 0:
                 instances = [inst for inst in instances if inst.visib_fract >= min_visib_fract]
             records.append(
-                ImageRecord(
+                BopImage(
                     split=split,
                     scene_id=scene_id,
                     im_id=im_id,
@@ -606,7 +607,7 @@ def ycbv_records(
     min_visib_fract: float | None = None,
     targets_path: Path | None = None,
     keyframes_path: str | Path | None = None,
-) -> list[ImageRecord]:
+) -> list[BopImage]:
     """Records of a YCB-V preset: train_real, train_synt, train_pbr, test_keyframe or test_bop19.
 
     `test_keyframe` reads PoseCNN's keyframe list from `keyframes_path`, by default `ROOT/keyframe.txt`.

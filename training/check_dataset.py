@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from training.bop import BopDataset, ImageRecord, ObjectModel
+    from training.bop import BopDataset, BopImage, BopObject
 
 MAX_PRINTED = 200
 
@@ -148,7 +148,7 @@ def check_dataset(config: CheckConfig) -> Report:
         except DatasetError as err:
             report.problems.append(str(err))
             continue
-        records: list[ImageRecord] = []
+        records: list[BopImage] = []
         for scene_id in scene_ids:
             try:
                 scene_records = dataset.scene_records(split, scene_id, min_visib_fract=-1.0)
@@ -179,11 +179,11 @@ def check_dataset(config: CheckConfig) -> Report:
 # Models
 
 
-def _check_models(dataset: BopDataset, report: Report) -> dict[int, ObjectModel]:
+def _check_models(dataset: BopDataset, report: Report) -> dict[int, BopObject]:
     from model.errors import DatasetError
     from training.mesh_geometry import mesh_diameter
 
-    models: dict[int, ObjectModel] = {}
+    models: dict[int, BopObject] = {}
     info_path = dataset.models_path / "models_info.json"
     for obj_id in dataset.obj_ids:
         try:
@@ -219,7 +219,7 @@ def _check_models(dataset: BopDataset, report: Report) -> dict[int, ObjectModel]
     return models
 
 
-def _check_symmetries(obj_id: int, model: ObjectModel, info_path: Path, report: Report) -> None:
+def _check_symmetries(obj_id: int, model: BopObject, info_path: Path, report: Report) -> None:
     """Each declared symmetry must be a rigid motion that maps the model onto itself (approximately)."""
     from scipy.spatial import cKDTree
 
@@ -272,7 +272,7 @@ def _check_symmetries(obj_id: int, model: ObjectModel, info_path: Path, report: 
 
 
 def _check_scene_files(
-    dataset: BopDataset, split: str, scene_id: int, records: list[ImageRecord], report: Report
+    dataset: BopDataset, split: str, scene_id: int, records: list[BopImage], report: Report
 ) -> None:
     scene = dataset.scene_path(split, scene_id)
     listing = {name: _names(scene / name) for name in ("depth", "mask", "mask_visib")}
@@ -294,7 +294,7 @@ def _names(folder: Path) -> set[str] | None:
     return {p.name for p in folder.iterdir()} if folder.is_dir() else None
 
 
-def _check_annotations(records: list[ImageRecord], models: dict[int, ObjectModel], report: Report) -> None:
+def _check_annotations(records: list[BopImage], models: dict[int, BopObject], report: Report) -> None:
     ratios: list[float] = []
     for record in records:
         camera_path = record.rgb_path.parent.parent / "scene_camera.json"
@@ -348,7 +348,7 @@ def _check_annotations(records: list[ImageRecord], models: dict[int, ObjectModel
             )
 
 
-def _check_pixels(records: list[ImageRecord], models: dict[int, ObjectModel], report: Report) -> None:
+def _check_pixels(records: list[BopImage], models: dict[int, BopObject], report: Report) -> None:
     """Image sizes, masks against gt_info, and depth (times depth_scale) against the poses."""
     import cv2
 
@@ -436,7 +436,7 @@ def _check_pixels(records: list[ImageRecord], models: dict[int, ObjectModel], re
 # Overlays and renders
 
 
-def _write_renders(records: list[ImageRecord], renderer: object, out_dir: Path, report: Report) -> None:
+def _write_renders(records: list[BopImage], renderer: object, out_dir: Path, report: Report) -> None:
     from training.dataset_renders import write_render_view
 
     for record in records:
@@ -445,7 +445,7 @@ def _write_renders(records: list[ImageRecord], renderer: object, out_dir: Path, 
         report.renders.append(f"render: {path}  " + "; ".join(parts))
 
 
-def draw_overlay(record: ImageRecord, models: dict[int, ObjectModel], out_dir: Path) -> Path:
+def draw_overlay(record: BopImage, models: dict[int, BopObject], out_dir: Path) -> Path:
     """Draw model points, the 3D box and the axes (x red, y green, z blue) of every instance."""
     import cv2
 

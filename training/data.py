@@ -20,7 +20,7 @@ from model.config import ModelConfig
 from model.errors import DatasetError
 from model.image_tensor import to_network_tensor
 from training.augment import AugmentConfig, prepare_view, warp_mask
-from training.bop import ImageRecord, Instance, ObjectModel
+from training.bop import BopImage, BopObject, Instance
 
 TARGET_KEYS = (
     "labels",
@@ -80,8 +80,8 @@ class PoseDataset(torch.utils.data.Dataset):
 
     def __init__(
         self,
-        records: Sequence[ImageRecord],
-        models: dict[int, ObjectModel],
+        records: Sequence[BopImage],
+        models: dict[int, BopObject],
         config: ModelConfig,
         augment: AugmentConfig | None = None,
         label_map: dict[int, int] | None = None,
@@ -136,7 +136,7 @@ class PoseDataset(torch.utils.data.Dataset):
         }
         return tensor, torch.from_numpy(view.K.astype(np.float32)), target, meta
 
-    def _visible_boxes(self, record: ImageRecord, A: np.ndarray) -> tuple[list[Instance], list[np.ndarray]]:
+    def _visible_boxes(self, record: BopImage, A: np.ndarray) -> tuple[list[Instance], list[np.ndarray]]:
         """Visible xyxy boxes in network-input pixels, clipped; exact even when the crop cuts the object."""
         height, width = self.input_hw
         kept, boxes = [], []

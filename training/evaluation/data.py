@@ -23,8 +23,8 @@ LOG = logging.getLogger(__name__)
 class EvaluationData:
     dataset: Any  # training.bop.BopDataset
     split: str
-    records: list[Any]  # training.bop.ImageRecord
-    models: dict[int, Any]  # training.bop.ObjectModel
+    records: list[Any]  # training.bop.BopImage
+    models: dict[int, Any]  # training.bop.BopObject
     targets: list[Any] | None  # restricts the evaluated triples (from --targets)
     bop_targets: list[Any] | None  # targets of BOP19 (None = enumerate from the records)
 

@@ -195,7 +195,7 @@ def evaluate_predictions(
     renderer_factory: Callable[[int, int], Any] | None = None,
     bop_targets: Sequence[Any] | None = None,
 ) -> EvaluationResult:
-    """Score `predictions` on the GT of `records` (training.bop.ImageRecord, with all instances).
+    """Score `predictions` on the GT of `records` (training.bop.BopImage, with all instances).
 
     `targets` (training.bop.Target) restricts the evaluated (scene, image, object) triples. BOP19 uses
     `bop_targets`, else `targets`, else enumerates them like bop_toolkit (instances with visib_fract >= 0.1).
