@@ -164,9 +164,18 @@ components:
             type: string
           title: Providers
           type: array
+        score_threshold:
+          description: 'The engine''s default score threshold: what a request without score_threshold
+            gets.'
+          title: Score Threshold
+          type: number
         service_version:
           title: Service Version
           type: string
+        suppress_duplicates:
+          description: Whether a request without suppress_duplicates has its duplicates suppressed.
+          title: Suppress Duplicates
+          type: boolean
       required:
       - model_name
       - model_version
@@ -175,6 +184,8 @@ components:
       - input_height
       - input_width
       - num_select
+      - score_threshold
+      - suppress_duplicates
       - objects
       - providers
       - onnxruntime_version
@@ -202,7 +213,7 @@ components:
           anyOf:
           - $ref: '#/components/schemas/ModelObjectParameters'
           - type: 'null'
-          description: Object ids and box sizes per class; omitted when the engine does not know them.
+          description: Class names, the default score threshold, and object ids and box sizes per class.
         platform:
           title: Platform
           type: string
@@ -271,8 +282,10 @@ components:
       title: ModelObject
       type: object
     ModelObjectParameters:
-      description: A TinyDETR-Pose extension of the KServe model metadata, present when the engine knows
-        its objects.
+      description: 'A TinyDETR-Pose extension of the KServe model metadata; the object fields are omitted
+        when the
+
+        engine does not know its objects.'
       properties:
         class_names:
           description: Class names in class-index order.
@@ -308,8 +321,13 @@ components:
           - type: 'null'
           description: 'Per class: edge lengths (x, y, z) of the object''s box in its model frame, metres.'
           title: Object Box Size M
+        score_threshold:
+          description: The engine's default score threshold.
+          title: Score Threshold
+          type: number
       required:
       - class_names
+      - score_threshold
       title: ModelObjectParameters
       type: object
     PredictResponse:
@@ -547,7 +565,8 @@ paths:
                   - type: boolean
                   - type: 'null'
                   description: List an object under every class scoring above the threshold (DETR's top-k
-                    over query x class pairs) instead of once, under its best class (the default).
+                    over query x class pairs) instead of once, under its best class (the default); suppresses
+                    no duplicates.
                   title: All Labels
                 classes:
                   anyOf:
@@ -607,8 +626,18 @@ paths:
                     minimum: 0.0
                     type: number
                   - type: 'null'
-                  description: Keep detections with score >= this (0..1).
+                  description: 'Keep detections with score >= this (0..1); default: the engine''s score_threshold
+                    (GET /v1/model).'
                   title: Score Threshold
+                suppress_duplicates:
+                  anyOf:
+                  - type: boolean
+                  - type: 'null'
+                  description: 'true: drop a detection when a higher-scoring one of the same class overlaps
+                    its box (IoU above 0.5) or has its 3D centre within a quarter of the object''s diameter;
+                    false: keep them; default: the server''s setting (GET /v1/model). all_labels=true
+                    suppresses nothing.'
+                  title: Suppress Duplicates
               required:
               - image_base64
               title: PredictJSONRequest
@@ -669,7 +698,7 @@ paths:
                   type: array
                 all_labels:
                   description: 'true: list an object under every class above the threshold, not once under
-                    its best.'
+                    its best (and suppress no duplicates).'
                   type: boolean
                 classes:
                   description: 'Keep only these classes, comma-separated or a JSON list: names or ids
@@ -701,10 +730,17 @@ paths:
                   minimum: 1.0
                   type: integer
                 score_threshold:
-                  description: Keep detections with score >= this.
+                  description: 'Keep detections with score >= this; default: the engine''s score_threshold
+                    (GET /v1/model).'
                   maximum: 1.0
                   minimum: 0.0
                   type: number
+                suppress_duplicates:
+                  description: 'true: drop a detection when a higher-scoring one of the same class overlaps
+                    its box (IoU above 0.5) or has its 3D centre within a quarter of the object''s diameter;
+                    false: keep them; default: the server''s setting (GET /v1/model). all_labels=true
+                    suppresses nothing.'
+                  type: boolean
               required:
               - image
               type: object
@@ -830,7 +866,8 @@ paths:
                   - type: boolean
                   - type: 'null'
                   description: List an object under every class scoring above the threshold (DETR's top-k
-                    over query x class pairs) instead of once, under its best class (the default).
+                    over query x class pairs) instead of once, under its best class (the default); suppresses
+                    no duplicates.
                   title: All Labels
                 classes:
                   anyOf:
@@ -890,8 +927,18 @@ paths:
                     minimum: 0.0
                     type: number
                   - type: 'null'
-                  description: Keep detections with score >= this (0..1).
+                  description: 'Keep detections with score >= this (0..1); default: the engine''s score_threshold
+                    (GET /v1/model).'
                   title: Score Threshold
+                suppress_duplicates:
+                  anyOf:
+                  - type: boolean
+                  - type: 'null'
+                  description: 'true: drop a detection when a higher-scoring one of the same class overlaps
+                    its box (IoU above 0.5) or has its 3D centre within a quarter of the object''s diameter;
+                    false: keep them; default: the server''s setting (GET /v1/model). all_labels=true
+                    suppresses nothing.'
+                  title: Suppress Duplicates
               required:
               - image_base64
               title: PredictJSONRequest
@@ -952,7 +999,7 @@ paths:
                   type: array
                 all_labels:
                   description: 'true: list an object under every class above the threshold, not once under
-                    its best.'
+                    its best (and suppress no duplicates).'
                   type: boolean
                 classes:
                   description: 'Keep only these classes, comma-separated or a JSON list: names or ids
@@ -984,10 +1031,17 @@ paths:
                   minimum: 1.0
                   type: integer
                 score_threshold:
-                  description: Keep detections with score >= this.
+                  description: 'Keep detections with score >= this; default: the engine''s score_threshold
+                    (GET /v1/model).'
                   maximum: 1.0
                   minimum: 0.0
                   type: number
+                suppress_duplicates:
+                  description: 'true: drop a detection when a higher-scoring one of the same class overlaps
+                    its box (IoU above 0.5) or has its 3D centre within a quarter of the object''s diameter;
+                    false: keep them; default: the server''s setting (GET /v1/model). all_labels=true
+                    suppresses nothing.'
+                  type: boolean
               required:
               - image
               type: object

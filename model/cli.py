@@ -1,4 +1,4 @@
-"""Sub-commands of the model room: export, info, import-lwdetr.
+"""Sub-commands of the model room: export, set-threshold, info, import-lwdetr.
 
 Arguments are declared with argparse only; torch and onnx are imported inside `run`, so building the
 `tinypose` parser stays cheap.
@@ -15,6 +15,7 @@ from model.errors import ConfigError
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     _register_export(subparsers)
+    _register_set_threshold(subparsers)
     _register_info(subparsers)
     _register_import(subparsers)
 
@@ -44,6 +45,13 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="initialisation seed for --random-init")
     parser.add_argument("--model-version", help="metadata model version (default: the checkpoint's)")
     parser.add_argument(
+        "--score-threshold",
+        type=float,
+        metavar="X",
+        help="the engine's default score threshold in [0, 1]: what the service applies to a request that "
+        "names none (default: 0.5); change it later with `tinypose set-threshold`",
+    )
+    parser.add_argument(
         "--native-layernorm",
         action="store_true",
         help="keep ONNX LayerNormalization (needs TensorRT >= 8.6); by default it is written out",
@@ -61,6 +69,15 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
     )
     # `--validate DATA` (the engine scored against its checkpoint) is added by training/export_command.py.
     parser.set_defaults(run=run_export)
+
+
+def _register_set_threshold(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "set-threshold", help="set an exported engine's default score threshold (metadata only, in place)"
+    )
+    parser.add_argument("engine", type=Path, metavar="ENGINE", help="an engine written by tinypose export")
+    parser.add_argument("threshold", type=float, metavar="X", help="the default score threshold in [0, 1]")
+    parser.set_defaults(run=run_set_threshold)
 
 
 def _register_info(subparsers: argparse._SubParsersAction) -> None:
@@ -116,12 +133,14 @@ def _input_hw(args: argparse.Namespace, config) -> tuple[int, int]:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from model.export import export_onnx, unsupported_ops
+    from model.export import export_onnx, score_threshold_text, unsupported_ops
 
     if args.save_inference_checkpoint is not None and args.weights is None:
         raise ConfigError("--save-inference-checkpoint needs --weights")
     if args.ema and args.weights is None:
         raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
+    if args.score_threshold is not None:
+        score_threshold_text(args.score_threshold)  # a bad value fails before the export
     model, checkpoint = _model_from_args(args)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
@@ -137,6 +156,7 @@ def run_export(args: argparse.Namespace) -> int:
         native_layer_norm=args.native_layernorm,
         objects=checkpoint.metadata if checkpoint else None,
         fp16_weights=args.fp16_weights,
+        score_threshold=args.score_threshold,
     )
     if args.save_inference_checkpoint is not None:
         _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
@@ -147,6 +167,16 @@ def run_export(args: argparse.Namespace) -> int:
     )
     if missing and not args.native_layernorm:
         print(f"warning: ops TensorRT 8.5 lacks: {', '.join(sorted(missing))}")
+    return 0
+
+
+def run_set_threshold(args: argparse.Namespace) -> int:
+    from model.export import set_score_threshold
+
+    if not args.engine.is_file():
+        raise ConfigError(f"{args.engine}: engine file not found")
+    set_score_threshold(args.engine, args.threshold)
+    print(f"{args.engine}: default score threshold {args.threshold:g}")
     return 0
 
 

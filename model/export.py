@@ -199,9 +199,13 @@ def prepare_for_export(
 # Checkpoint metadata carried into the ONNX file when present: the BOP object id of each class and each
 # object's model box in metres (min corner and size), so the service can draw true 3D boxes and name objects.
 OBJECT_METADATA_KEYS = ("obj_ids", "object_box_min_m", "object_box_size_m", "diameters_m")
+# The engine's default score threshold: what the service applies to a request that names none (0.5 without).
+SCORE_THRESHOLD_KEY = "tinypose.score_threshold"
 
 
-def export_metadata(config: ModelConfig, model_version: str, objects: dict | None = None) -> dict[str, str]:
+def export_metadata(
+    config: ModelConfig, model_version: str, objects: dict | None = None, score_threshold: float | None = None
+) -> dict[str, str]:
     """The `tinypose.*` metadata_props: everything the torch-free service needs besides the graph.
 
     `objects` is the checkpoint's metadata; its `OBJECT_METADATA_KEYS` entries are written as JSON.
@@ -211,6 +215,8 @@ def export_metadata(config: ModelConfig, model_version: str, objects: dict | Non
         for key in OBJECT_METADATA_KEYS
         if objects and key in objects
     }
+    if score_threshold is not None:
+        extra[SCORE_THRESHOLD_KEY] = score_threshold_text(score_threshold)
     return extra | {
         "tinypose.format_version": METADATA_FORMAT_VERSION,
         "tinypose.model_name": f"tinydetr-pose-{config.name}",
@@ -235,10 +241,12 @@ def export_onnx(
     opset: int = OPSET,
     objects: dict | None = None,
     fp16_weights: bool = False,
+    score_threshold: float | None = None,
 ) -> Path:
     """Export `model` (a TinyDETRPose) with decoding to one ONNX file and write the metadata.
 
     The export size defaults to the config's; a different size is written into the metadata's config too.
+    `score_threshold` becomes the engine's default threshold (`tinypose.score_threshold`).
     """
     import onnx
 
@@ -269,7 +277,7 @@ def export_onnx(
             dynamo=False,
         )
     proto = onnx.load(str(tmp))
-    for key, value in export_metadata(config, model_version, objects).items():
+    for key, value in export_metadata(config, model_version, objects, score_threshold).items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     if fp16_weights:
@@ -278,6 +286,43 @@ def export_onnx(
     onnx.save(proto, str(tmp))
     os.replace(tmp, output)
     return output
+
+
+def score_threshold_text(value: float) -> str:
+    """The metadata text of a default score threshold; outside [0, 1] is a ConfigError."""
+    from model.errors import ConfigError
+
+    if not 0.0 <= float(value) <= 1.0:
+        raise ConfigError(f"score threshold {value!r}: must be a number in [0, 1]")
+    return repr(float(value))
+
+
+def set_score_threshold(path: str | os.PathLike, score_threshold: float) -> Path:
+    """Set the default score threshold of an exported engine in place.
+
+    Only the metadata_props change: the graph and its weights are written back byte for byte (external data
+    files are left alone). A file that is not a TinyDETR-Pose engine is a CheckpointError.
+    """
+    import onnx
+
+    from model.errors import CheckpointError
+
+    path = Path(path)
+    text = score_threshold_text(score_threshold)
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except Exception as err:  # onnx raises protobuf's DecodeError, OSError, ... for a bad file
+        reason = str(err).strip()[:200] or type(err).__name__
+        raise CheckpointError(path, f"cannot read ONNX model: {reason}") from None
+    entries = {entry.key: entry for entry in proto.metadata_props}
+    if "tinypose.format_version" not in entries:
+        raise CheckpointError(path, "not a TinyDETR-Pose engine (no tinypose.format_version metadata)")
+    entry = entries.get(SCORE_THRESHOLD_KEY) or proto.metadata_props.add(key=SCORE_THRESHOLD_KEY)
+    entry.value = text
+    tmp = path.with_name(path.name + ".tmp")
+    onnx.save(proto, str(tmp))
+    os.replace(tmp, path)
+    return path
 
 
 def store_weights_as_float16(proto: Any, min_elements: int = 1024) -> int:

@@ -73,14 +73,19 @@ MULTIPART_SCHEMA = {
             "description": f"Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point "
             f"{schemas.PRINCIPAL_POINT_RULE}.",
         },
-        "score_threshold": _field("number", "Keep detections with score >= this.", minimum=0, maximum=1),
+        "score_threshold": _field(
+            "number", f"Keep detections with score >= this; {schemas.THRESHOLD_RULE}.", minimum=0, maximum=1
+        ),
         "max_detections": _field("integer", "Keep at most this many.", minimum=1),
         "classes": _field(
             "string", f"Keep only these classes, comma-separated or a JSON list: {schemas.CLASSES_RULE}."
         ),
         "all_labels": _field(
-            "boolean", "true: list an object under every class above the threshold, not once under its best."
+            "boolean",
+            "true: list an object under every class above the threshold, not once under its best "
+            "(and suppress no duplicates).",
         ),
+        "suppress_duplicates": _field("boolean", schemas.SUPPRESS_DUPLICATES_RULE),
     },
     "additionalProperties": False,
     # The intrinsics: fx, fy, cx and cy, or K, never both (`false`: the field must be absent).
@@ -119,6 +124,14 @@ class AppState:
     engine: Engine | None = None
     scheduler: InferenceScheduler | None = None
     ready: bool = False
+
+    def predict_defaults(self) -> PredictOptions:
+        """What a request leaves out: the server's duplicate rule (the threshold is the engine's)."""
+        return PredictOptions(
+            suppress_duplicates=self.settings.suppress_duplicates,
+            duplicate_iou=self.settings.duplicate_iou,
+            duplicate_centre_fraction=self.settings.duplicate_centre_fraction,
+        )
 
 
 @dataclass(frozen=True)
@@ -202,6 +215,8 @@ def _parse_json_body(body: bytes, state: AppState) -> ParsedPredict:
         payload.classes,
         _class_names(state),
         payload.all_labels,
+        payload.suppress_duplicates,
+        state.predict_defaults(),
     )
     return ParsedPredict(image_bytes, K, payload.K is not None, options)
 
@@ -237,6 +252,8 @@ async def _parse_multipart(request: Request, state: AppState) -> ParsedPredict:
             text("classes"),
             _class_names(state),
             text("all_labels"),
+            text("suppress_duplicates"),
+            state.predict_defaults(),
         )
     finally:
         await form.close()
@@ -268,9 +285,8 @@ async def run_predict(request: Request, state: AppState, full_image: bool = Fals
         result = await state.scheduler.infer(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
         detections = build_detections(
-            result.outputs, frame, parsed.K, (header.height, header.width), parsed.options,
-            meta.class_names, meta.obj_ids,
-        )  # fmt: skip
+            result.outputs, frame, parsed.K, (header.height, header.width), parsed.options, meta
+        )
         finished = time.perf_counter()
     timings = schemas.Timings(
         decode_ms=decoded.decode_ms,
@@ -475,6 +491,8 @@ def create_app(settings: ServiceSettings | None = None, engine: Engine | None = 
             input_height=meta.input_hw[0],
             input_width=meta.input_hw[1],
             num_select=meta.num_select,
+            score_threshold=meta.score_threshold,
+            suppress_duplicates=settings.suppress_duplicates,
             objects=_model_objects(meta),
             providers=engine.providers,
             onnxruntime_version=engine.onnxruntime_version,
@@ -514,13 +532,12 @@ def _model_objects(meta: EngineMetadata) -> list[schemas.ModelObject]:
     return objects
 
 
-def _kserve_parameters(meta: EngineMetadata) -> schemas.ModelObjectParameters | None:
-    """The object ids and box sizes for the KServe metadata, or None when the engine knows neither."""
-    if meta.obj_ids is None and meta.object_boxes is None:
-        return None
+def _kserve_parameters(meta: EngineMetadata) -> schemas.ModelObjectParameters:
+    """The class names, default score threshold, and the object ids and box sizes when known."""
     boxes = meta.object_boxes
     return schemas.ModelObjectParameters(
         class_names=list(meta.class_names),
+        score_threshold=meta.score_threshold,
         obj_ids=None if meta.obj_ids is None else list(meta.obj_ids),
         object_box_size_m=None if boxes is None else [list(box.size_m) for box in boxes],
         object_box_min_m=None if boxes is None else [list(box.min_m) for box in boxes],

@@ -40,6 +40,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="decode large JPEGs at 1/2-1/8 size when the engine input is that much smaller (default on)",
     )
+    serve.add_argument(
+        "--suppress-duplicates",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="drop detections that repeat a higher-scoring one of their class (default on; a request's "
+        "suppress_duplicates overrides it)",
+    )
     serve.add_argument("--drain-timeout", type=float, dest="drain_timeout_s",
                        help="on SIGTERM, seconds for the requests inside to finish (default 10)")  # fmt: skip
     serve.add_argument("--demo-page", action=argparse.BooleanOptionalAction, default=None,
@@ -54,10 +61,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--server", help="base URL of a running service, e.g. http://127.0.0.1:8000")
     source.add_argument("--model", type=Path, help="run this ONNX engine in-process instead")
     predict.add_argument("--api-key", help="X-API-Key for --server")
-    predict.add_argument("--score-threshold", type=float)
+    predict.add_argument("--score-threshold", type=float, help="default: the engine's")
     predict.add_argument("--max-detections", type=int)
     predict.add_argument("--all-labels", action="store_true",
                          help="list an object under every class above the threshold, not once")  # fmt: skip
+    predict.add_argument("--keep-duplicates", action="store_true",
+                         help="no duplicate suppression (default: a repeat of a higher-scoring detection of "
+                              "its class is dropped)")  # fmt: skip
     predict.add_argument("--annotate", type=Path, help="also write the frame with 3D boxes as JPEG")
     predict.set_defaults(run=run_predict)
 
@@ -84,6 +94,7 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         batch_max_size=args.batch_max_size,
         batch_timeout_ms=args.batch_timeout_ms,
         fast_jpeg_decode=args.fast_jpeg_decode,
+        suppress_duplicates=args.suppress_duplicates,
         drain_timeout_s=args.drain_timeout_s,
         demo_page=args.demo_page,
     )
@@ -143,6 +154,7 @@ def run_predict(args: argparse.Namespace) -> int:
                 "score_threshold": args.score_threshold,
                 "max_detections": args.max_detections,
                 "all_labels": args.all_labels,
+                "suppress_duplicates": False if args.keep_duplicates else None,
             }
             result = client.predict(image_bytes, (fx, fy, cx, cy), **filters)
             jpeg = client.visualize(image_bytes, (fx, fy, cx, cy), **filters) if args.annotate else None
@@ -155,8 +167,9 @@ def run_predict(args: argparse.Namespace) -> int:
         engine = load_engine(args.model, ["CUDAExecutionProvider", "CPUExecutionProvider"])
         K = parse_intrinsics(fx, fy, cx, cy)
         options = parse_options(
-            args.score_threshold, args.max_detections, None, engine.metadata.class_names, args.all_labels
-        )
+            args.score_threshold, args.max_detections, None, engine.metadata.class_names, args.all_labels,
+            False if args.keep_duplicates else None,
+        )  # fmt: skip
         result = LocalPredictor(engine).predict(image_bytes, K, options)
         jpeg = (
             render_detections(

@@ -44,6 +44,7 @@ def _form_fields(
     max_detections: int | None,
     classes: Sequence[str | int] | None,
     all_labels: bool = False,
+    suppress_duplicates: bool | None = None,
 ) -> dict[str, str]:
     values = list(intrinsics)
     if len(values) == 4 and all(isinstance(v, int | float) for v in values):
@@ -58,6 +59,8 @@ def _form_fields(
         fields["classes"] = json.dumps(list(classes))
     if all_labels:
         fields["all_labels"] = "true"
+    if suppress_duplicates is not None:
+        fields["suppress_duplicates"] = "true" if suppress_duplicates else "false"
     return fields
 
 
@@ -103,14 +106,17 @@ class TinyPoseClient:
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
         all_labels: bool = False,
+        suppress_duplicates: bool | None = None,
     ) -> PredictResponse:
-        """POST /predict; `intrinsics` is (fx, fy, cx, cy) or a 3x3 K in original-image pixels."""
+        """POST /predict; `intrinsics` is (fx, fy, cx, cy) or a 3x3 K in original-image pixels. Options left
+        None take the server's defaults (the engine's score threshold, the server's duplicate rule)."""
         response = self._post(
             "/predict", image, intrinsics,
             score_threshold=score_threshold,
             max_detections=max_detections,
             classes=classes,
             all_labels=all_labels,
+            suppress_duplicates=suppress_duplicates,
         )  # fmt: skip
         return PredictResponse.model_validate_json(response.content)
 
@@ -122,6 +128,7 @@ class TinyPoseClient:
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
         all_labels: bool = False,
+        suppress_duplicates: bool | None = None,
     ) -> bytes:
         """POST /predict/visualize: the annotated frame as JPEG bytes."""
         return self._post(
@@ -130,6 +137,7 @@ class TinyPoseClient:
             max_detections=max_detections,
             classes=classes,
             all_labels=all_labels,
+            suppress_duplicates=suppress_duplicates,
         ).content  # fmt: skip
 
     def model_info(self) -> ModelInfo:
@@ -169,6 +177,7 @@ class AsyncTinyPoseClient:
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
         all_labels: bool = False,
+        suppress_duplicates: bool | None = None,
     ) -> PredictResponse:
         response = await self._post(
             "/predict", image, intrinsics,
@@ -176,6 +185,7 @@ class AsyncTinyPoseClient:
             max_detections=max_detections,
             classes=classes,
             all_labels=all_labels,
+            suppress_duplicates=suppress_duplicates,
         )  # fmt: skip
         return PredictResponse.model_validate_json(response.content)
 
@@ -187,6 +197,7 @@ class AsyncTinyPoseClient:
         max_detections: int | None = None,
         classes: Sequence[str | int] | None = None,
         all_labels: bool = False,
+        suppress_duplicates: bool | None = None,
     ) -> bytes:
         response = await self._post(
             "/predict/visualize", image, intrinsics,
@@ -194,6 +205,7 @@ class AsyncTinyPoseClient:
             max_detections=max_detections,
             classes=classes,
             all_labels=all_labels,
+            suppress_duplicates=suppress_duplicates,
         )  # fmt: skip
         return response.content
 

@@ -19,6 +19,8 @@ from model.errors import CheckpointError
 FORMAT_VERSION = "1"
 INPUT_NAMES = ("images", "intrinsics")
 OUTPUT_NAMES = ("scores", "labels", "boxes", "rotations", "translations")
+# The score threshold of a request that names none, for an engine without `tinypose.score_threshold`.
+DEFAULT_SCORE_THRESHOLD = 0.5
 
 
 @dataclass(frozen=True)
@@ -42,7 +44,8 @@ class EngineMetadata:
     """What `tinypose export` writes into the ONNX metadata_props (docs/architecture.md).
 
     The object fields are None for an engine exported without object metadata (e.g. random init); when
-    present they hold one entry per class index.
+    present they hold one entry per class index. `score_threshold` is the engine's default: what a request
+    that names no threshold gets (`tinypose.score_threshold`, else DEFAULT_SCORE_THRESHOLD).
     """
 
     model_name: str
@@ -57,6 +60,7 @@ class EngineMetadata:
     obj_ids: tuple[int, ...] | None = None
     object_boxes: tuple[ObjectBox, ...] | None = None
     diameters_m: tuple[float, ...] | None = None
+    score_threshold: float = DEFAULT_SCORE_THRESHOLD
 
     def obj_id(self, class_id: int) -> int | None:
         """The BOP object id of a class index, or None when the engine does not know it."""
@@ -124,6 +128,14 @@ def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
     except json.JSONDecodeError:
         config = {}
     obj_ids, object_boxes, diameters = parse_object_metadata(props, len(class_names), path)
+    score_threshold = DEFAULT_SCORE_THRESHOLD
+    if "tinypose.score_threshold" in props:
+        try:
+            score_threshold = float(props["tinypose.score_threshold"])
+        except ValueError:
+            score_threshold = math.nan
+        if not 0.0 <= score_threshold <= 1.0:
+            raise CheckpointError(path, "metadata tinypose.score_threshold must be a number in [0, 1]")
     return EngineMetadata(
         model_name=props.get("tinypose.model_name", Path(str(path)).stem),
         model_version=props.get("tinypose.model_version", "0"),
@@ -137,6 +149,7 @@ def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
         obj_ids=obj_ids,
         object_boxes=object_boxes,
         diameters_m=diameters,
+        score_threshold=score_threshold,
     )
 
 

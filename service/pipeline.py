@@ -6,6 +6,8 @@ chains them directly for `tinypose predict --model` and for the raw-vs-service b
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import time
 import uuid
@@ -14,23 +16,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from model import camera
-from service.engine import Engine, EngineOutputs
+from service.engine import Engine, EngineMetadata, EngineOutputs
 from service.errors import RequestError
+from service.geometry import box_overlaps, quaternions_xyzw
 from service.preprocessing import PreparedFrame, decode_and_prepare, parse_integer, parse_number
 from service.schemas import Detection, ImageSize, PredictResponse, Timings
 
-DEFAULT_SCORE_THRESHOLD = 0.5
+# The duplicate rule's defaults (service/settings.py may change them).
+DUPLICATE_IOU = 0.5
+DUPLICATE_CENTRE_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
 class PredictOptions:
-    score_threshold: float = DEFAULT_SCORE_THRESHOLD
+    # None: the engine's default threshold (`EngineMetadata.score_threshold`).
+    score_threshold: float | None = None
     max_detections: int | None = None
     classes: frozenset[int] | None = None
     # False: each detected object once, under its best class. True: every (query, class) pair of the
     # network's top-k above the threshold, as DETR evaluation uses them (one object may then appear under
-    # several labels when the classifier is unsure).
+    # several labels when the classifier is unsure); implies no duplicate suppression.
     all_labels: bool = False
+    # Drop a detection that repeats a higher-scoring one of its class (`distinct_detections`).
+    suppress_duplicates: bool = True
+    duplicate_iou: float = DUPLICATE_IOU
+    duplicate_centre_fraction: float = DUPLICATE_CENTRE_FRACTION
 
 
 def parse_options(
@@ -39,27 +49,33 @@ def parse_options(
     classes: object,
     class_names: tuple[str, ...],
     all_labels: object = None,
+    suppress_duplicates: object = None,
+    defaults: PredictOptions = PredictOptions(),
 ) -> PredictOptions:
-    """Validate the optional filters; a bad one is a 422 naming the field."""
-    threshold = DEFAULT_SCORE_THRESHOLD
+    """Validate the optional filters; a bad one is a 422 naming the field. What a request leaves out comes
+    from `defaults` (the server's settings)."""
+    given: dict[str, object] = {}
     if score_threshold is not None:
         threshold = parse_number(score_threshold, "score_threshold")
         if not 0.0 <= threshold <= 1.0:
             raise RequestError(422, "must be a number in [0, 1]", field="score_threshold")
-    limit = None
+        given["score_threshold"] = threshold
     if max_detections is not None:
         limit = parse_integer(max_detections, "max_detections")
         if limit < 1:
             raise RequestError(422, "must be a positive integer", field="max_detections")
-    return PredictOptions(
-        threshold, limit, _parse_classes(classes, class_names), _parse_flag(all_labels, "all_labels")
-    )
+        given["max_detections"] = limit
+    if classes not in (None, "", []):
+        given["classes"] = _parse_classes(classes, class_names)
+    if all_labels is not None:
+        given["all_labels"] = _parse_flag(all_labels, "all_labels")
+    if suppress_duplicates is not None:
+        given["suppress_duplicates"] = _parse_flag(suppress_duplicates, "suppress_duplicates")
+    return dataclasses.replace(defaults, **given)
 
 
 def _parse_flag(value: object, field: str) -> bool:
-    """A boolean option from JSON (true/false) or a form field ('true' or 'false'); absent is False."""
-    if value is None:
-        return False
+    """A boolean option from JSON (true/false) or a form field ('true' or 'false')."""
     if isinstance(value, bool):
         return value
     if value in ("true", "false"):
@@ -67,9 +83,7 @@ def _parse_flag(value: object, field: str) -> bool:
     raise RequestError(422, "must be true or false", field=field)
 
 
-def _parse_classes(classes: object, class_names: tuple[str, ...]) -> frozenset[int] | None:
-    if classes in (None, "", []):
-        return None
+def _parse_classes(classes: object, class_names: tuple[str, ...]) -> frozenset[int]:
     if isinstance(classes, str):
         text = classes.strip()
         if text.startswith("["):
@@ -103,29 +117,6 @@ def _small(digits: str) -> int:
     return int(significant) if len(significant) <= 9 else 10**9
 
 
-def rotation_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (Shepperd's method, numerically stable)."""
-    R = np.asarray(R, dtype=np.float64)
-    trace = R[0, 0] + R[1, 1] + R[2, 2]
-    candidates = np.array([trace, R[0, 0], R[1, 1], R[2, 2]])
-    best = int(np.argmax(candidates))
-    if best == 0:
-        w = np.sqrt(max(1.0 + trace, 0.0)) / 2
-        x, y, z = (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)
-    elif best == 1:
-        x = np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0)) / 2
-        w, y, z = (R[2, 1] - R[1, 2]) / (4 * x), (R[0, 1] + R[1, 0]) / (4 * x), (R[0, 2] + R[2, 0]) / (4 * x)
-    elif best == 2:
-        y = np.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0)) / 2
-        w, x, z = (R[0, 2] - R[2, 0]) / (4 * y), (R[0, 1] + R[1, 0]) / (4 * y), (R[1, 2] + R[2, 1]) / (4 * y)
-    else:
-        z = np.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0)) / 2
-        w, x, y = (R[1, 0] - R[0, 1]) / (4 * z), (R[0, 2] + R[2, 0]) / (4 * z), (R[1, 2] + R[2, 1]) / (4 * z)
-    q = np.array([x, y, z, w])
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
 def best_label_per_query(boxes: np.ndarray, translations: np.ndarray, scores: np.ndarray) -> np.ndarray:
     """Mask (k,) of the entries that are their query's highest-scoring label.
 
@@ -143,19 +134,70 @@ def best_label_per_query(boxes: np.ndarray, translations: np.ndarray, scores: np
     return best
 
 
+@functools.lru_cache(maxsize=8)
+def _ranked_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (i, j) of n ranks with i < j, ordered by i then j (the engine's k is fixed: cached)."""
+    above, below = np.triu_indices(n, k=1)
+    above.flags.writeable = below.flags.writeable = False
+    return above, below
+
+
+def distinct_detections(
+    labels: np.ndarray,
+    boxes: np.ndarray,
+    translations: np.ndarray,
+    diameters_m: tuple[float, ...] | None,
+    iou_threshold: float = DUPLICATE_IOU,
+    centre_fraction: float = DUPLICATE_CENTRE_FRACTION,
+) -> np.ndarray:
+    """Mask (n,) of the detections that repeat no higher-ranked one; the inputs are in decreasing score order.
+
+    Greedy, per class: a detection is dropped when an already kept detection of its class overlaps its box
+    (xyxy) with IoU above `iou_threshold`, or has its 3D centre (translation, metres) closer than
+    `centre_fraction` of the class's diameter; without diameters the box rule alone decides. Each decision
+    depends on higher-ranked detections only, so suppressing and then keeping the scores >= t gives what
+    keeping the scores >= t and then suppressing gives.
+    """
+    keep = np.ones(len(labels), dtype=bool)
+    # The candidate pairs: same class, i ranked above j, i never decreasing.
+    above, below = _ranked_pairs(len(labels))
+    same_class = labels[above] == labels[below]
+    i, j = above[same_class], below[same_class]
+    if not i.size:
+        return keep
+    repeats = box_overlaps(boxes, i, j, iou_threshold)
+    if diameters_m is not None:
+        reach = centre_fraction * np.asarray(diameters_m, dtype=np.float64)[labels[i]]
+        squared = np.zeros(len(i))
+        for coordinate in np.ascontiguousarray(np.asarray(translations, dtype=np.float64).T):
+            squared += (coordinate[i] - coordinate[j]) ** 2
+        repeats |= squared < reach * reach
+    i, j = i[repeats], j[repeats]
+    if not i.size:
+        return keep
+    bounds = (np.flatnonzero(i[1:] != i[:-1]) + 1).tolist()  # where each row's run of pairs starts
+    for row, start, stop in zip(i[[0, *bounds]].tolist(), [0, *bounds], [*bounds, len(i)], strict=True):
+        if keep[row]:  # final: every row above it has been applied
+            keep[j[start:stop]] = False
+    return keep
+
+
 def build_detections(
     outputs: EngineOutputs,
     frame: PreparedFrame,
     K_original: np.ndarray,
     image_hw: tuple[int, int],
     options: PredictOptions,
-    class_names: tuple[str, ...],
-    obj_ids: tuple[int, ...] | None = None,
+    meta: EngineMetadata,
 ) -> list[Detection]:
-    """Threshold, filter and map one image's engine outputs back to original pixels; `obj_ids` (per class
-    index, from the engine metadata) names each detection's BOP object when known."""
+    """One image's engine outputs as the answer's detections, best first: per query its best label (unless
+    `all_labels`), the score threshold (the engine's default unless the options name one), the class filter,
+    boxes mapped back to original pixels, duplicate suppression, `max_detections`; the engine metadata's
+    `obj_ids` name each detection's BOP object when known."""
+    class_names = meta.class_names
+    threshold = meta.score_threshold if options.score_threshold is None else options.score_threshold
     scores, labels = outputs.scores[0], outputs.labels[0]
-    keep = scores >= options.score_threshold
+    keep = scores.astype(np.float64) >= threshold  # as the answer's (float64) score compares
     if not options.all_labels:
         keep &= best_label_per_query(outputs.boxes[0], outputs.translations[0], scores)
     if options.classes is not None:
@@ -167,33 +209,42 @@ def build_detections(
     with np.errstate(all="ignore"):  # extreme (finite) intrinsics may overflow the centre: such are dropped
         all_centres = camera.project(translations, K_original)
     keep &= np.isfinite(all_centres).all(axis=1)
-    order = [i for i in np.argsort(-scores, kind="stable") if keep[i]]
-    if options.max_detections is not None:
-        order = order[: options.max_detections]
-    if not order:
-        return []
+    order = np.argsort(-scores, kind="stable")
+    order = order[keep[order]]
     height, width = image_hw
     boxes = frame.letterboxed.boxes_to_original(outputs.boxes[0][order])
     boxes = np.clip(boxes, 0.0, [width, height, width, height])
-    centres = all_centres[order]
-    detections = []
-    for row, i in enumerate(order):
-        R = outputs.rotations[0][i].astype(np.float64)
-        detections.append(
-            Detection(
-                class_id=int(labels[i]),
-                label=class_names[int(labels[i])],
-                obj_id=None if obj_ids is None else int(obj_ids[int(labels[i])]),
-                score=float(scores[i]),
-                box_xyxy=[float(v) for v in boxes[row]],
-                rotation=[[float(v) for v in r] for r in R],
-                quaternion_xyzw=[float(v) for v in rotation_to_quaternion_xyzw(R)],
-                translation_m=[float(v) for v in translations[i]],
-                center_px=[float(v) for v in centres[row]],
-                depth_m=float(translations[i, 2]),
-            )
+    if options.suppress_duplicates and not options.all_labels:
+        distinct = distinct_detections(
+            labels[order], boxes, translations[order], meta.diameters_m,
+            options.duplicate_iou, options.duplicate_centre_fraction,
+        )  # fmt: skip
+        order, boxes = order[distinct], boxes[distinct]
+    if options.max_detections is not None:
+        order, boxes = order[: options.max_detections], boxes[: options.max_detections]
+    if not len(order):
+        return []
+    rotations = outputs.rotations[0][order].astype(np.float64)
+    rows = zip(
+        labels[order].tolist(), scores[order].tolist(), boxes.tolist(), rotations.tolist(),
+        quaternions_xyzw(rotations).tolist(), translations[order].tolist(), all_centres[order].tolist(),
+        strict=True,
+    )  # fmt: skip
+    return [
+        Detection(
+            class_id=label,
+            label=class_names[label],
+            obj_id=meta.obj_id(label),
+            score=score,
+            box_xyxy=box,
+            rotation=R,
+            quaternion_xyzw=quaternion,
+            translation_m=t,
+            center_px=centre,
+            depth_m=t[2],
         )
-    return detections
+        for label, score, box, R, quaternion, t, centre in rows
+    ]
 
 
 class LocalPredictor:
@@ -218,9 +269,7 @@ class LocalPredictor:
         t2 = time.perf_counter()
         outputs = self.engine.run(frame.tensor, frame.intrinsics)
         t3 = time.perf_counter()
-        detections = build_detections(
-            outputs, frame, K, (header.height, header.width), options, meta.class_names, meta.obj_ids
-        )
+        detections = build_detections(outputs, frame, K, (header.height, header.width), options, meta)
         t4 = time.perf_counter()
         return PredictResponse(
             request_id=uuid.uuid4().hex,

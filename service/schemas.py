@@ -80,6 +80,12 @@ IMAGE_MEDIA_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp")
 IMAGE_RULE = "JPEG, PNG, BMP or WebP; one that does not decode is a 400."
 PRINCIPAL_POINT_RULE = "at most one image size outside the image (a 422 otherwise)"
 CLASSES_RULE = "names or ids of the model's classes (GET /v1/model); any other is a 422"
+THRESHOLD_RULE = "default: the engine's score_threshold (GET /v1/model)"
+SUPPRESS_DUPLICATES_RULE = (
+    "true: drop a detection when a higher-scoring one of the same class overlaps its box (IoU above 0.5) "
+    "or has its 3D centre within a quarter of the object's diameter; false: keep them; default: the "
+    "server's setting (GET /v1/model). all_labels=true suppresses nothing."
+)
 
 
 def pinhole_matrix_schema() -> dict:
@@ -136,15 +142,16 @@ class PredictJSONRequest(BaseModel):
         json_schema_extra={"anyOf": [pinhole_matrix_schema(), {"type": "null"}]},
     )
     score_threshold: float | None = Field(
-        None, ge=0, le=1, description="Keep detections with score >= this (0..1)."
+        None, ge=0, le=1, description=f"Keep detections with score >= this (0..1); {THRESHOLD_RULE}."
     )
     max_detections: int | None = Field(None, ge=1, description="Keep at most this many detections.")
     classes: list[str | int] | None = Field(None, description=f"Keep only these classes: {CLASSES_RULE}.")
     all_labels: bool | None = Field(
         None,
         description="List an object under every class scoring above the threshold (DETR's top-k over "
-        "query x class pairs) instead of once, under its best class (the default).",
+        "query x class pairs) instead of once, under its best class (the default); suppresses no duplicates.",
     )
+    suppress_duplicates: bool | None = Field(None, description=SUPPRESS_DUPLICATES_RULE)
 
     @field_validator("max_detections", mode="before")
     @classmethod
@@ -193,6 +200,12 @@ class ModelInfo(BaseModel):
     input_height: int = Field(description="Network input height in pixels.")
     input_width: int = Field(description="Network input width in pixels.")
     num_select: int = Field(description="Detections the engine returns per image before thresholding.")
+    score_threshold: float = Field(
+        description="The engine's default score threshold: what a request without score_threshold gets."
+    )
+    suppress_duplicates: bool = Field(
+        description="Whether a request without suppress_duplicates has its duplicates suppressed."
+    )
     objects: list[ModelObject] = Field(
         description="One entry per class, in class-index order: BOP object id and model box when known."
     )
@@ -219,9 +232,11 @@ class ServerMetadata(BaseModel):
 
 
 class ModelObjectParameters(BaseModel):
-    """A TinyDETR-Pose extension of the KServe model metadata, present when the engine knows its objects."""
+    """A TinyDETR-Pose extension of the KServe model metadata; the object fields are omitted when the
+    engine does not know its objects."""
 
     class_names: list[str] = Field(description="Class names in class-index order.")
+    score_threshold: float = Field(description="The engine's default score threshold.")
     obj_ids: list[int] | None = Field(None, description="BOP object id per class index.")
     object_box_size_m: list[list[float]] | None = Field(
         None, description="Per class: edge lengths (x, y, z) of the object's box in its model frame, metres."
@@ -238,5 +253,5 @@ class ModelMetadata(BaseModel):
     inputs: list[TensorMetadata]
     outputs: list[TensorMetadata]
     parameters: ModelObjectParameters | None = Field(
-        None, description="Object ids and box sizes per class; omitted when the engine does not know them."
+        None, description="Class names, the default score threshold, and object ids and box sizes per class."
     )

@@ -57,6 +57,19 @@ class ServiceSettings(BaseSettings):
         description="Decode large JPEGs at 1/2, 1/4 or 1/8 size in libjpeg when the engine input is that "
         "much smaller (about 2x faster; pixels within half a grey level of a full decode and resize).",
     )
+    suppress_duplicates: bool = Field(
+        True,
+        description="Drop a detection when a higher-scoring one of its class overlaps its box with IoU above "
+        "duplicate_iou or has its 3D centre within duplicate_centre_fraction of the object's diameter; the "
+        "default of a request's suppress_duplicates.",
+    )
+    duplicate_iou: float = Field(0.5, ge=0.0, le=1.0, description="Box IoU above which a detection repeats.")
+    duplicate_centre_fraction: float = Field(
+        0.25,
+        ge=0.0,
+        description="3D centres closer than this fraction of the object's diameter are one object (engines "
+        "without tinypose.diameters_m use the box rule alone).",
+    )
     warmup_runs: int = Field(2, ge=0, description="Engine calls at start-up before /readyz says ready.")
     retry_after_s: int = Field(1, ge=1, description="Retry-After of a 503 when the queue is full.")
     drain_timeout_s: float = Field(

@@ -100,4 +100,5 @@ def filter_case(context, case) -> bool:  # noqa: ANN001 - schemathesis' HookCont
         return False
     if not _principal_point_fits(body.get("cx"), body.get("cy")):
         return False
-    return _classes_known(body.get("classes"), json.loads(os.environ[CLASSES_ENV]))
+    names = os.environ.get(CLASSES_ENV)  # absent where the hooks were imported, not loaded by the fuzzer
+    return names is None or _classes_known(body.get("classes"), json.loads(names))

@@ -35,18 +35,27 @@ def build_contract_graph(
     class_names: tuple[str, ...] = CLASS_NAMES,
     metadata_overrides: dict[str, str | None] | None = None,
     with_objects: bool = False,
+    detections: list[tuple[int, float, tuple[float, float], tuple[float, float], float]] | None = None,
 ) -> Path:
     """Write the graph to `path`; `with_objects` adds OBJECT_METADATA's optional `tinypose.*` keys, then
-    `metadata_overrides` edits or (value None) deletes metadata keys."""
-    k = 4
-    logits = np.array([[2.0, 1.0, -0.5, -3.0]], dtype=np.float32)  # (1, k)
-    labels = np.array([[0, 1, 2, 0]], dtype=np.int64) % len(class_names)
+    `metadata_overrides` edits or (value None) deletes metadata keys. `detections` replaces the four
+    default ones, each as (label, logit, box centre as fractions of the input, box size in pixels, depth)."""
+    detections = detections or [
+        (0, 2.0, (0.5, 0.5), (60, 40), 0.8),
+        (1, 1.0, (0.25, 0.3), (30, 50), 1.2),
+        (2, -0.5, (0.7, 0.6), (20, 20), 0.5),
+        (0, -3.0, (0.4, 0.8), (10, 16), 2.0),
+    ]
+    k = len(detections)
+    columns = list(zip(*detections, strict=True))
+    logits = np.array([columns[1]], dtype=np.float32)  # (1, k)
+    labels = np.array([columns[0]], dtype=np.int64) % len(class_names)
     # Box centres (u, v) and sizes in network-input pixels, and depths in metres.
-    fractions = np.array([[0.5, 0.5], [0.25, 0.3], [0.7, 0.6], [0.4, 0.8]], dtype=np.float32)
+    fractions = np.array(columns[2], dtype=np.float32)
     centres = fractions * np.array([width, height], dtype=np.float32)
-    sizes = np.array([[60, 40], [30, 50], [20, 20], [10, 16]], dtype=np.float32)
+    sizes = np.array(columns[3], dtype=np.float32)
     boxes = np.concatenate([centres - sizes / 2, centres + sizes / 2], axis=1)[None]  # (1, k, 4)
-    depths = np.array([[0.8, 1.2, 0.5, 2.0]], dtype=np.float32)
+    depths = np.array([columns[4]], dtype=np.float32)
     angle = 0.3
     rz = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
     rotations = np.broadcast_to(rz.astype(np.float32), (1, k, 3, 3)).copy()

@@ -348,7 +348,8 @@ def test_engines_without_object_metadata_still_work(client: TestClient, graph_pa
     objects = client.get("/v1/model").json()["objects"]
     assert [o["label"] for o in objects] == ["cracker_box", "sugar_box", "mug"]
     assert all(o["obj_id"] is None and o["box_size_m"] is None for o in objects)
-    assert "parameters" not in client.get("/v2/models/contract-test").json()
+    parameters = client.get("/v2/models/contract-test").json()["parameters"]  # no object fields
+    assert parameters == {"class_names": ["cracker_box", "sugar_box", "mug"], "score_threshold": 0.5}
 
 
 @pytest.mark.parametrize(

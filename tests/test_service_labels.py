@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.engine import EngineOutputs
+from service.engine import EngineMetadata, EngineOutputs
 from service.errors import RequestError
 from service.pipeline import best_label_per_query, build_detections, parse_options
 from service.preprocessing import prepare_frame
 
 CLASS_NAMES = ("box", "can", "mug")
 K = np.array([[500.0, 0, 160], [0, 500.0, 128], [0, 0, 1]])
+META = EngineMetadata("labels", "1", CLASS_NAMES, (256, 320), (0.5,) * 3, (0.25,) * 3, 5, (0, 0, 0), {})
 
 
 def _outputs() -> EngineOutputs:
@@ -33,7 +34,7 @@ def _detections(**options: object) -> list:
         options.get("score_threshold", "0"), None, options.get("classes"), CLASS_NAMES,
         options.get("all_labels"),
     )  # fmt: skip
-    return build_detections(_outputs(), frame, K, (256, 320), parsed, CLASS_NAMES)
+    return build_detections(_outputs(), frame, K, (256, 320), parsed, META)
 
 
 def test_best_label_per_query_keeps_the_first_entry_of_each_query() -> None:
