@@ -62,7 +62,6 @@ def test_models_sample_exactly_n_points_reproducibly_on_the_surface(fixture_root
 
 
 def test_symmetries_follow_bop_toolkit_and_map_the_object_onto_itself(fixture_root: Path) -> None:
-    pytest.importorskip("training.metrics.symmetry", reason="training/metrics/symmetry.py has not landed yet")
     models = BopDataset(fixture_root).models()
     assert len(models[3].symmetries) == 1  # identity only
     assert len(models[1].symmetries) == 4  # identity + three 180 degree flips
