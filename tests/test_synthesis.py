@@ -14,13 +14,13 @@ trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("moderngl")
 
 from model.errors import ConfigError, DatasetError  # noqa: E402
+from model.rotations import axis_angle_matrix  # noqa: E402
 from training.synthesis.config import preset  # noqa: E402
 from training.synthesis.generate import generate  # noqa: E402
 from training.synthesis.objects import (  # noqa: E402
     detect_units,
     load_mesh_folder,
     load_ycbv_objects,
-    rotation_about_axis,
 )
 
 YCB_SUBSET = "ycbv:1,2,13,16,21"
@@ -283,9 +283,9 @@ def _render_single(renderer, key: int, R: np.ndarray, t: np.ndarray, K: np.ndarr
 
 
 def test_symmetries_map_the_rendered_object_onto_itself() -> None:
+    from model.rotations import random_rotation
     from training.synthesis.appearance import paint
     from training.synthesis.renderer import Renderer
-    from training.synthesis.scene import random_rotation
 
     models = load_ycbv_objects([1, 2, 16, 21])
     renderer = Renderer(160, 120)
@@ -316,9 +316,9 @@ def test_symmetries_map_the_rendered_object_onto_itself() -> None:
                 assert iou > 0.93 and diff < 6.0, (model.name, iou, diff)
     # The cracker box's bare geometry is symmetric under 180 deg about z, but its appearance is not.
     S = np.eye(4)
-    S[:3, :3] = rotation_about_axis(np.array([0.0, 0.0, 1.0]), math.pi)
+    S[:3, :3] = axis_angle_matrix(np.array([0.0, 0.0, 1.0]), math.pi)
     T = np.eye(4)
-    T[:3, :3] = rotation_about_axis(np.array([1.0, 0.0, 0.0]), 1.2)
+    T[:3, :3] = axis_angle_matrix(np.array([1.0, 0.0, 0.0]), 1.2)
     T[:3, 3] = [0, 0, 900.0]
     iou, diff = compare(2, T, S)
     assert iou > 0.9 and diff > 15.0, (iou, diff)

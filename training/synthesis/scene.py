@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from model.rotations import random_rotation
 from training.synthesis import tabletop
 from training.synthesis.backgrounds import background_files, photo_crop, procedural_background
 from training.synthesis.config import SynthConfig
@@ -51,19 +52,6 @@ class Frame:
     @property
     def instances(self) -> list[Instance]:
         return self.objects + self.distractors + self.scenery
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """Uniform rotation from a normalised Gaussian quaternion."""
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def distractor_meshes() -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
