@@ -1,4 +1,4 @@
-"""The service's postprocessing of one frame (`service.pipeline.build_detections`), engine outputs to the
+"""The service's postprocessing of one frame (`service.response.build_detections`), engine outputs to the
 answer's detections, and the duplicate suppression inside it (`distinct_detections`).
 
 A frame of k detections over 6 classes (the bundled engine's k = 100) in a crowded 280 x 280 px area, at
@@ -19,8 +19,9 @@ from collections.abc import Callable
 import numpy as np
 
 from service.engine import EngineMetadata, EngineOutputs
-from service.pipeline import PredictOptions, build_detections, distinct_detections
+from service.inputs import PredictOptions
 from service.preprocessing import prepare_frame
+from service.response import build_detections, distinct_detections
 
 CLASSES = tuple(f"object_{i}" for i in range(6))
 DIAMETERS = (0.27, 0.12, 0.2, 0.26, 0.13, 0.23)

@@ -215,7 +215,8 @@ def run_raw_engine(
 ) -> Report:  # fmt: skip
     """The same frame through decode-free engine calls only: the ceiling the service is compared with."""
     from service.engine import load_engine
-    from service.preprocessing import decode_image, parse_intrinsics, prepare_frame
+    from service.inputs import parse_intrinsics
+    from service.preprocessing import decode_image, prepare_frame
 
     engine = load_engine(model, ["CUDAExecutionProvider", "CPUExecutionProvider"])
     meta = engine.metadata

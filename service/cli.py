@@ -160,8 +160,9 @@ def run_predict(args: argparse.Namespace) -> int:
             jpeg = client.visualize(image_bytes, (fx, fy, cx, cy), **filters) if args.annotate else None
     else:
         from service.engine import load_engine
-        from service.pipeline import LocalPredictor, parse_options
-        from service.preprocessing import decode_image, parse_intrinsics
+        from service.inputs import parse_intrinsics, parse_options
+        from service.pipeline import LocalPredictor
+        from service.preprocessing import decode_image
         from service.visualize import render_detections
 
         engine = load_engine(args.model, ["CUDAExecutionProvider", "CPUExecutionProvider"])

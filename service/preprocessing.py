@@ -1,4 +1,5 @@
-"""Request bytes -> network input: header check, decode, intrinsics validation, letterbox, normalisation.
+"""Image bytes -> network input: header check, decode, the principal point against the image, letterbox,
+normalisation (the request's fields are validated before, in `service/inputs.py`).
 
 The pixel limit is checked on the image header *before* OpenCV allocates anything, so a small file that
 claims 100000 x 100000 pixels (a decompression bomb) costs a few microseconds, not gigabytes.
@@ -6,11 +7,7 @@ claims 100000 x 100000 pixels (a decompression bomb) costs a few microseconds, n
 
 from __future__ import annotations
 
-import json
-import math
-import re
 import struct
-import sys
 import time
 from dataclasses import dataclass
 
@@ -179,82 +176,7 @@ def jpeg_reduction(header: ImageHeader, input_hw: tuple[int, int]) -> int:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Intrinsics
-
-
-# Numbers sent as form text are spelled as JSON spells them (what the contract's `number` fields mean);
-# `float()` alone would also take " 1", "1_0", "inf" or non-ASCII digits.
-NUMBER_TEXT = re.compile(r"-?(0|[1-9][0-9]*)(\.[0-9]+)?([eE][+-]?[0-9]+)?")
-INTEGER_TEXT = re.compile(r"-?(0|[1-9][0-9]*)")
-
-
-def parse_number(value: object, field: str) -> float:
-    """A finite number from JSON (int or float, not bool) or from form text in JSON's number spelling."""
-    if isinstance(value, str):
-        if NUMBER_TEXT.fullmatch(value) is None:
-            raise RequestError(422, f"must be a number, got {value[:40]!r}", field=field)
-    elif isinstance(value, bool) or not isinstance(value, int | float):
-        raise RequestError(422, "must be a number", field=field)
-    try:
-        number = float(value)
-    except OverflowError:
-        number = math.inf
-    if not math.isfinite(number):
-        raise RequestError(422, "must be finite (no NaN or inf)", field=field)
-    return number
-
-
-def parse_integer(value: object, field: str) -> int:
-    """An integer as JSON Schema counts them (an int, or a number without a fractional part), or form text."""
-    if isinstance(value, str) and INTEGER_TEXT.fullmatch(value):
-        try:
-            return int(value)
-        except ValueError:  # more digits than Python converts: beyond any limit the service has
-            return -sys.maxsize if value.startswith("-") else sys.maxsize
-    number = parse_number(value, field)
-    if not number.is_integer():
-        raise RequestError(422, "must be an integer", field=field)
-    return int(number)
-
-
-def parse_intrinsics(
-    fx: object = None, fy: object = None, cx: object = None, cy: object = None, K: object = None
-) -> np.ndarray:
-    """K (3, 3) from either the four pinhole parameters or a 3x3 nested list (or its JSON text)."""
-    params = {"fx": fx, "fy": fy, "cx": cx, "cy": cy}
-    given = {name for name, value in params.items() if value is not None}
-    if K is not None:
-        if given:
-            raise RequestError(422, "give either K or fx, fy, cx, cy, not both", field="K")
-        return _matrix_from_K(K)
-    if not given:
-        raise RequestError(422, "intrinsics missing: send fx, fy, cx, cy or K (3x3)", field="fx")
-    for name in params:
-        if name not in given:
-            raise RequestError(422, "missing (fx, fy, cx, cy are all required)", field=name)
-    values = {name: parse_number(value, name) for name, value in params.items()}
-    for name in ("fx", "fy"):
-        if values[name] <= 0:
-            raise RequestError(422, f"focal length must be > 0, got {values[name]}", field=name)
-    return camera.intrinsics_from_params(values["fx"], values["fy"], values["cx"], values["cy"])
-
-
-def _matrix_from_K(K: object) -> np.ndarray:
-    if isinstance(K, str):
-        try:
-            K = json.loads(K)
-        except (ValueError, RecursionError):  # not JSON, an integer of too many digits, nesting too deep
-            raise RequestError(422, "must be a 3x3 JSON array", field="K") from None
-    if not isinstance(K, list) or len(K) != 3 or any(not isinstance(row, list) or len(row) != 3 for row in K):
-        raise RequestError(422, "must be a 3x3 array (3 rows of 3 numbers)", field="K")
-    matrix = np.array(
-        [[parse_number(v, f"K[{i}][{j}]") for j, v in enumerate(row)] for i, row in enumerate(K)]
-    )
-    if matrix[0, 0] <= 0 or matrix[1, 1] <= 0:
-        raise RequestError(422, "focal lengths K[0][0] and K[1][1] must be > 0", field="K")
-    if matrix[1, 0] != 0.0 or matrix[2].tolist() != [0.0, 0.0, 1.0]:
-        raise RequestError(422, "must be a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]", field="K")
-    return matrix
+# Intrinsics against the image
 
 
 def check_principal_point(K: np.ndarray, width: int, height: int, from_matrix: bool) -> None:

@@ -14,8 +14,9 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.engine import EngineMetadata, EngineOutputs
 from service.errors import RequestError
-from service.pipeline import PredictOptions, build_detections, distinct_detections, parse_options
+from service.inputs import PredictOptions, parse_options
 from service.preprocessing import prepare_frame
+from service.response import build_detections, distinct_detections
 from service.settings import ServiceSettings
 from tests.service_onnx_graph import build_contract_graph
 

@@ -8,8 +8,9 @@ import pytest
 
 from service.engine import EngineMetadata, EngineOutputs
 from service.errors import RequestError
-from service.pipeline import best_label_per_query, build_detections, parse_options
+from service.inputs import parse_options
 from service.preprocessing import prepare_frame
+from service.response import best_label_per_query, build_detections
 
 CLASS_NAMES = ("box", "can", "mug")
 K = np.array([[500.0, 0, 160], [0, 500.0, 128], [0, 0, 1]])

@@ -15,14 +15,8 @@ import numpy as np
 import pytest
 
 from model import camera
-from service.preprocessing import (
-    ImageHeader,
-    decode_image,
-    jpeg_reduction,
-    parse_intrinsics,
-    prepare_frame,
-    read_image_header,
-)
+from service.inputs import parse_intrinsics
+from service.preprocessing import ImageHeader, decode_image, jpeg_reduction, prepare_frame, read_image_header
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "examples" / "sample_frame.jpg"

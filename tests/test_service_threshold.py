@@ -16,8 +16,8 @@ from fastapi.testclient import TestClient
 from model.errors import CheckpointError
 from service.app import create_app
 from service.engine import load_engine
+from service.inputs import parse_intrinsics
 from service.pipeline import LocalPredictor, PredictOptions
-from service.preprocessing import parse_intrinsics
 from service.settings import ServiceSettings
 from tests.service_exported_engine import REPO, ROOM_CLI
 from tests.service_onnx_graph import build_contract_graph
