@@ -1,4 +1,8 @@
-"""The bundled model: its files, and its accuracy on the held-out synthetic split pinned in metrics.json."""
+"""The bundled model: its files, and its accuracy on the held-out synthetic splits pinned in metrics.json.
+
+The splits are rendered by their seeds with the YCB textured scans (kept beside the repository, see
+conftest.py), so these tests skip where the scans are absent.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,12 @@ WEIGHTS = ROOT / "model" / "weights"
 ONNX = WEIGHTS / "tinydetr_pose_synth_ycbv.onnx"
 CHECKPOINT = WEIGHTS / "tinydetr_pose_synth_ycbv.pt"
 PINNED = WEIGHTS / "metrics.json"
-ALLOWED_DROP = 2.0  # points
+ALLOWED_DROP = 2.0  # AUC points, recall and precision in per cent
+OTHER_CAMERA_GAP = 3.0  # the other camera's mean ADD-S AUC lies within this of the training camera's
+
+
+def pinned(split: str) -> dict:
+    return json.loads(PINNED.read_text())[split]
 
 
 def test_bundled_files_fit_the_size_budget_and_load():
@@ -24,28 +33,44 @@ def test_bundled_files_fit_the_size_budget_and_load():
 
 
 @pytest.fixture(scope="module")
-def heldout_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The held-out split, rendered once by its seed for the tests below."""
-    from training.evaluation.heldout import generate_heldout
+def heldout_root(tmp_path_factory: pytest.TempPathFactory, ycb_textured_models: Path) -> Path:
+    """The held-out splits, rendered once by their seeds for the tests below."""
+    from training.evaluation.heldout import HELDOUT_SPLIT, OTHER_CAMERA_SPLIT, generate_heldout
 
-    return generate_heldout(tmp_path_factory.mktemp("heldout"))
+    root = tmp_path_factory.mktemp("heldout")
+    for split in (HELDOUT_SPLIT, OTHER_CAMERA_SPLIT):
+        generate_heldout(root, ycb_textured_models, split)
+    return root
 
 
 @pytest.fixture(scope="module")
 def heldout_measured(heldout_root: Path) -> dict:
-    """The bundled engine's held-out metrics, measured here as `heldout.py --write` measured the pin."""
-    from training.evaluation.heldout import evaluate_engine
+    """The bundled engine's held-out metrics, measured here as `heldout.py --write` measured the pins."""
+    from training.evaluation.heldout import HELDOUT_SPLIT, OTHER_CAMERA_SPLIT, evaluate_engine
 
-    return evaluate_engine(ONNX, heldout_root)
+    return {
+        split: evaluate_engine(ONNX, heldout_root, split) for split in (HELDOUT_SPLIT, OTHER_CAMERA_SPLIT)
+    }
 
 
 @pytest.mark.slow
-def test_bundled_engine_keeps_its_pinned_accuracy_on_the_heldout_split(heldout_measured):
-    pinned, measured = json.loads(PINNED.read_text()), heldout_measured
-    assert measured["instances"] == pinned["instances"]  # the same split was rendered
-    assert measured["detection_score_threshold"] == pinned["detection_score_threshold"]
-    assert measured["auc_adds_mean"] >= pinned["auc_adds_mean"] - ALLOWED_DROP, measured
-    assert measured["detection_recall"] >= pinned["detection_recall"] - ALLOWED_DROP, measured
+@pytest.mark.parametrize("split", ["test_synt", "test_synt_f900"])
+def test_bundled_engine_keeps_its_pinned_accuracy(heldout_measured, split):
+    pin, measured = pinned(split), heldout_measured[split]
+    assert measured["instances"] == pin["instances"]  # the same split was rendered
+    assert measured["detection_score_threshold"] == pin["detection_score_threshold"]
+    assert measured["auc_adds_mean"] >= pin["auc_adds_mean"] - ALLOWED_DROP, measured
+    assert measured["detection_recall"] >= pin["detection_recall"] - ALLOWED_DROP, measured
+    served, served_pin = measured["served_answer"], pin["served_answer"]
+    assert served["precision"] >= served_pin["precision"] - ALLOWED_DROP / 100, served
+    assert served["recall"] >= served_pin["recall"] - ALLOWED_DROP / 100, served
+
+
+@pytest.mark.slow
+def test_another_camera_scores_like_the_training_camera(heldout_measured):
+    """Depth is regressed for a canonical focal length: f = 900 px must not cost accuracy."""
+    main, other = heldout_measured["test_synt"], heldout_measured["test_synt_f900"]
+    assert other["auc_adds_mean"] >= main["auc_adds_mean"] - OTHER_CAMERA_GAP, (main, other)
 
 
 def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool) -> tuple[float, float]:
@@ -82,23 +107,24 @@ def test_the_service_answers_with_the_pinned_accuracy(heldout_root, heldout_meas
     """metrics.json is measured with training's predictor (full decode); users get the service's pipeline.
     With full decode the two must agree; the served default (libjpeg's reduced decode, pixels within half
     a grey level) must keep the pinned accuracy too."""
+    measured = heldout_measured["test_synt"]
     full_auc, full_recall = _service_pipeline_metrics(heldout_root, fast_jpeg_decode=False)
-    assert full_auc == pytest.approx(heldout_measured["auc_adds_mean"], abs=0.05)
-    assert full_recall == pytest.approx(heldout_measured["detection_recall"], abs=0.05)
-    pinned = json.loads(PINNED.read_text())
+    assert full_auc == pytest.approx(measured["auc_adds_mean"], abs=0.05)
+    assert full_recall == pytest.approx(measured["detection_recall"], abs=0.05)
+    pin = pinned("test_synt")
     fast_auc, fast_recall = _service_pipeline_metrics(heldout_root, fast_jpeg_decode=True)
-    assert fast_auc >= pinned["auc_adds_mean"] - ALLOWED_DROP, (fast_auc, pinned["auc_adds_mean"])
-    assert fast_recall >= pinned["detection_recall"] - ALLOWED_DROP, (fast_recall, pinned["detection_recall"])
+    assert fast_auc >= pin["auc_adds_mean"] - ALLOWED_DROP, (fast_auc, pin["auc_adds_mean"])
+    assert fast_recall >= pin["detection_recall"] - ALLOWED_DROP, (fast_recall, pin["detection_recall"])
 
 
 @pytest.mark.slow
-def test_sample_frame_is_regenerated_by_its_seed_and_scored(tmp_path):
+def test_sample_frame_is_regenerated_by_its_seed_and_scored(tmp_path, ycb_textured_models):
     """The README's sample frame comes from SAMPLE_SYNTH_ARGS: same objects and poses, and it is scored."""
     import numpy as np
 
     from training.evaluation.heldout import sample_frame_report
 
-    rows = sample_frame_report(ONNX, tmp_path / "sample")
+    rows = sample_frame_report(ONNX, tmp_path / "sample", ycb_textured_models)
     scene_gt = json.loads((tmp_path / "sample" / "sample" / "000000" / "scene_gt.json").read_text())["0"]
     sample = json.loads((ROOT / "examples" / "sample_frame.json").read_text())
     assert [gt["obj_id"] for gt in scene_gt] == [obj["obj_id"] for obj in sample["objects"]]

@@ -51,3 +51,30 @@ def test_render_of_the_ground_truth_lies_on_the_real_photo(real_frame) -> None:
     assert aligned - np.mean([shifted[i] for i in TEXTURED]) > 0.1
     view = cv2.imread(str(path))
     assert view.shape == (record.height, 3 * record.width, 3)  # photo | render | blend
+
+
+ONNX = Path(__file__).resolve().parents[1] / "model" / "weights" / "tinydetr_pose_synth_ycbv.onnx"
+PINNED = ONNX.parent / "metrics.json"
+
+
+@pytest.mark.slow
+def test_bundled_model_on_the_real_frame_keeps_what_was_measured(real_ycbv_split, ycb_textured_models):
+    """The service's default answer on the real frame: each object found (IoU >= 0.5 at the served
+    threshold) stays found, and no object's IoU or ADD-S (as a fraction of its diameter) gets worse than
+    pinned in metrics.json by more than 0.05."""
+    import json
+
+    from training.evaluation.heldout import real_frame_report
+
+    pin = json.loads(PINNED.read_text())["real_ycbv_scene50"]
+    measured = {
+        o["obj_id"]: o for o in real_frame_report(ONNX, real_ycbv_split, ycb_textured_models)["objects"]
+    }
+    assert sorted(measured) == sorted(o["obj_id"] for o in pin["objects"])
+    for expected in pin["objects"]:
+        got = measured[expected["obj_id"]]
+        assert got["found"] or not expected["found"], (expected, got)
+        assert got["iou"] >= expected["iou"] - 0.05, (expected, got)
+        if expected["adds_over_diameter"] is not None:
+            assert got["adds_over_diameter"] is not None, (expected, got)
+            assert got["adds_over_diameter"] <= expected["adds_over_diameter"] + 0.05, (expected, got)

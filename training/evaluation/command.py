@@ -61,6 +61,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "default threshold): precision, recall, and per instance its best detection's score, IoU and ADD-S",
     )
     parser.add_argument(
+        "--keep-duplicates",
+        action="store_true",
+        help="with --served: score the answer without the service's duplicate suppression",
+    )
+    parser.add_argument(
         "--calibrate",
         action="store_true",
         help="with --served: precision and recall of the served answer at thresholds 0.05-0.95 and the "
@@ -131,7 +136,7 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
     if args.served:
         from training.evaluation.served import format_instances, score_answers, serve_records
 
-        answers = serve_records(args.onnx, data.records)
+        answers = serve_records(args.onnx, data.records, suppress_duplicates=not args.keep_duplicates)
         served = score_answers(data.records, data.models, answers)
         print(format_instances(served.per_instance, names))
         print(f"served answer at score >= {answers.default_threshold:g}: precision {served.precision:.3f}, "
