@@ -199,6 +199,17 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     return uvw[..., :2] / uvw[..., 2:3]
 
 
+def box_corners(min_xyz: np.ndarray | tuple, size_xyz: np.ndarray | tuple) -> np.ndarray:
+    """The 8 corners (8, 3) of an axis-aligned box given its min corner and edge lengths (same unit).
+
+    Corner i takes the max x if i & 4, the max y if i & 2 and the max z if i & 1.
+    """
+    lo = np.asarray(min_xyz, dtype=np.float64)
+    size = np.asarray(size_xyz, dtype=np.float64)
+    takes_max = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=bool)
+    return np.where(takes_max, lo + size, lo)
+
+
 def backproject(uv: np.ndarray, depth: np.ndarray | float, K: np.ndarray) -> np.ndarray:
     """t = depth * K^-1 (u, v, 1): the camera-frame point at pixel uv and camera-z `depth`."""
     uv = np.asarray(uv, dtype=np.float64)

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from model.camera import box_corners
 from model.errors import DatasetError
 from training.mesh_geometry import sample_surface_points
 
@@ -64,10 +65,8 @@ class BopObject:
         return np.ptp(self.vertices_mm, axis=0) / MM_PER_M
 
     def bbox_corners_m(self) -> np.ndarray:
-        """The 8 corners (8, 3) of the model's 3D box in metres, model frame."""
-        lo, size = self.bbox_min_m, self.bbox_size_m
-        bits = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=np.float64)
-        return lo + bits * size
+        """The 8 corners (8, 3) of the model's 3D box in metres, model frame (`camera.box_corners` order)."""
+        return box_corners(self.bbox_min_m, self.bbox_size_m)
 
     @cached_property
     def symmetries(self) -> list[tuple[np.ndarray, np.ndarray]]:
