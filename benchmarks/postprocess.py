@@ -18,7 +18,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from service.engine import EngineMetadata, EngineOutputs
+from model.onnx_contract import EngineMetadata
+from service.engine import EngineOutputs
 from service.inputs import PredictOptions
 from service.preprocessing import prepare_frame
 from service.response import build_detections, distinct_detections

@@ -46,12 +46,19 @@ from torch import nn
 
 from model.camera import LETTERBOX_PAD_RGB
 from model.config import ModelConfig
-from model.postprocess import OUTPUT_NAMES, DetectionModel
+from model.onnx_contract import (
+    FORMAT_VERSION,
+    INPUT_NAMES,
+    OBJECT_METADATA_KEYS,
+    OUTPUT_NAMES,
+    SCORE_THRESHOLD_KEY,
+    metadata_key,
+    require_tinypose_engine,
+)
+from model.postprocess import DetectionModel
 from model.projector import ChannelsFirstLayerNorm
 
-INPUT_NAMES: tuple[str, ...] = ("images", "intrinsics")
 OPSET = 17
-METADATA_FORMAT_VERSION = "1"
 
 # Ops the ONNX parser of TensorRT 8.5 imports (onnx-tensorrt 8.5 operators.md), restricted to those a
 # DETR-like graph can plausibly contain.
@@ -196,40 +203,35 @@ def prepare_for_export(
     return DetectionModel(network, num_select).eval()
 
 
-# Checkpoint metadata carried into the ONNX file when present: the BOP object id of each class and each
-# object's model box in metres (min corner and size), so the service can draw true 3D boxes and name objects.
-OBJECT_METADATA_KEYS = ("obj_ids", "object_box_min_m", "object_box_size_m", "diameters_m")
-# The engine's default score threshold: what the service applies to a request that names none (0.5 without).
-SCORE_THRESHOLD_KEY = "tinypose.score_threshold"
-
-
 def export_metadata(
     config: ModelConfig, model_version: str, objects: dict | None = None, score_threshold: float | None = None
 ) -> dict[str, str]:
     """The `tinypose.*` metadata_props: everything the torch-free service needs besides the graph.
 
-    `objects` is the checkpoint's metadata; its `OBJECT_METADATA_KEYS` entries are written as JSON.
+    `objects` is the checkpoint's metadata; its `OBJECT_METADATA_KEYS` entries are written as JSON. The keys
+    and their reader are `model.onnx_contract`'s.
     """
     extra = {
-        f"tinypose.{key}": json.dumps(objects[key])
+        metadata_key(key): json.dumps(objects[key])
         for key in OBJECT_METADATA_KEYS
         if objects and key in objects
     }
     if score_threshold is not None:
         extra[SCORE_THRESHOLD_KEY] = score_threshold_text(score_threshold)
-    return extra | {
-        "tinypose.format_version": METADATA_FORMAT_VERSION,
-        "tinypose.model_name": f"tinydetr-pose-{config.name}",
-        "tinypose.model_version": model_version,
-        "tinypose.class_names": json.dumps(list(config.class_names)),
-        "tinypose.input_height": str(config.input_height),
-        "tinypose.input_width": str(config.input_width),
-        "tinypose.image_mean": json.dumps(list(config.image_mean)),
-        "tinypose.image_std": json.dumps(list(config.image_std)),
-        "tinypose.num_select": str(config.num_select),
-        "tinypose.pad_rgb": json.dumps(list(LETTERBOX_PAD_RGB)),
-        "tinypose.config": config.to_json(),
+    fields = {
+        "format_version": FORMAT_VERSION,
+        "model_name": f"tinydetr-pose-{config.name}",
+        "model_version": model_version,
+        "class_names": json.dumps(list(config.class_names)),
+        "input_height": str(config.input_height),
+        "input_width": str(config.input_width),
+        "image_mean": json.dumps(list(config.image_mean)),
+        "image_std": json.dumps(list(config.image_std)),
+        "num_select": str(config.num_select),
+        "pad_rgb": json.dumps(list(LETTERBOX_PAD_RGB)),
+        "config": config.to_json(),
     }
+    return extra | {metadata_key(name): value for name, value in fields.items()}
 
 
 def export_onnx(
@@ -315,8 +317,7 @@ def set_score_threshold(path: str | os.PathLike, score_threshold: float) -> Path
         reason = str(err).strip()[:200] or type(err).__name__
         raise CheckpointError(path, f"cannot read ONNX model: {reason}") from None
     entries = {entry.key: entry for entry in proto.metadata_props}
-    if "tinypose.format_version" not in entries:
-        raise CheckpointError(path, "not a TinyDETR-Pose engine (no tinypose.format_version metadata)")
+    require_tinypose_engine(entries, path)
     entry = entries.get(SCORE_THRESHOLD_KEY) or proto.metadata_props.add(key=SCORE_THRESHOLD_KEY)
     entry.value = text
     tmp = path.with_name(path.name + ".tmp")

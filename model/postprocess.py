@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.onnx_contract import OUTPUT_NAMES
+
 
 def box_cxcywh_to_xyxy(boxes: torch.Tensor) -> torch.Tensor:
     cx, cy, w, h = boxes.unbind(-1)
@@ -55,6 +57,3 @@ class DetectionModel(nn.Module):
         hw = (int(images.shape[-2]), int(images.shape[-1]))
         result = postprocess(outputs, hw, self.num_select)
         return tuple(result[name] for name in OUTPUT_NAMES)
-
-
-OUTPUT_NAMES: tuple[str, ...] = ("scores", "labels", "boxes", "rotations", "translations")

@@ -11,7 +11,8 @@ import numpy as np
 from pydantic import TypeAdapter
 
 from model import camera
-from service.engine import EngineMetadata, EngineOutputs
+from model.onnx_contract import EngineMetadata
+from service.engine import EngineOutputs
 from service.geometry import box_overlaps, quaternions_xyzw
 from service.inputs import DUPLICATE_CENTRE_FRACTION, DUPLICATE_IOU, PredictOptions
 from service.preprocessing import DecodedFrame, PreparedFrame

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from model import camera
-from service.engine import ObjectBox
+from model.onnx_contract import ObjectBox
 from service.schemas import Detection
 
 # Corner i of ObjectBox.corners_m takes the max x if i & 4, max y if i & 2, max z if i & 1.

@@ -15,7 +15,8 @@ import torch
 from model import cli
 from model.config import PoseHeadConfig, tiny
 from model.export import default_intrinsics, export_onnx, unsupported_ops
-from model.postprocess import OUTPUT_NAMES, DetectionModel
+from model.onnx_contract import OUTPUT_NAMES
+from model.postprocess import DetectionModel
 from model.tinydetr_pose import build_model
 
 HEIGHT, WIDTH = 192, 256

@@ -425,7 +425,7 @@ def test_visualize_draws_the_true_projected_box_corners(objects_client: TestClie
     assert ((corners > 8) & (corners < [632, 472])).all()
     image = np.full((480, 640, 3), 128, dtype=np.uint8)
     plain = cv2.imdecode(cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])[1], 1)
-    from service.engine import ObjectBox
+    from model.onnx_contract import ObjectBox
 
     boxes = [ObjectBox(tuple(box_min[0]), tuple(box_size[0]))]  # type: ignore[arg-type]
     decode = lambda jpeg: cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)  # noqa: E731

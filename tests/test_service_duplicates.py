@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from model.onnx_contract import EngineMetadata
 from service.app import create_app
-from service.engine import EngineMetadata, EngineOutputs
+from service.engine import EngineOutputs
 from service.errors import RequestError
 from service.inputs import PredictOptions, parse_options
 from service.preprocessing import prepare_frame

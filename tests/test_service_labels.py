@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.engine import EngineMetadata, EngineOutputs
+from model.onnx_contract import EngineMetadata
+from service.engine import EngineOutputs
 from service.errors import RequestError
 from service.inputs import parse_options
 from service.preprocessing import prepare_frame

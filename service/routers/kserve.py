@@ -7,9 +7,10 @@ from fastapi import APIRouter, Depends
 from fastapi.responses import Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from model.onnx_contract import EngineMetadata
 from service import schemas
 from service.deps import AppState, RouteAuth, app_state, ready_engine
-from service.engine import Engine, EngineMetadata
+from service.engine import Engine
 from service.openapi import PROBE_RESPONSES, SERVICE_VERSION, error_responses
 
 TAGS = ["kserve-v2"]

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends
 
+from model.onnx_contract import EngineMetadata
 from service import schemas
 from service.deps import AppState, RouteAuth, app_state, ready_engine
-from service.engine import Engine, EngineMetadata
+from service.engine import Engine
 from service.openapi import SERVICE_VERSION, error_responses
 
 

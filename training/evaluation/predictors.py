@@ -19,6 +19,7 @@ import numpy as np
 
 from model.errors import CheckpointError
 from model.image_tensor import to_network_tensor
+from model.onnx_contract import parse_metadata
 from training.data import read_rgb
 from training.evaluation.results_csv import Prediction, read_results
 
@@ -53,8 +54,6 @@ class OnnxPredictor:
         except Exception as err:  # onnxruntime raises its own exception types for corrupt graphs
             raise CheckpointError(self.path, f"cannot load ONNX model: {err}") from None
         # The metadata as the service reads and validates it (the engine contract's one reader).
-        from service.engine import parse_metadata
-
         meta = parse_metadata(self.session.get_modelmeta().custom_metadata_map, self.path)
         self.input_hw = meta.input_hw
         self.mean, self.std = list(meta.image_mean), list(meta.image_std)
