@@ -14,12 +14,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from model import camera
+from model.drawing import draw_box_and_axes, pixel
 from model.onnx_contract import ObjectBox
 from service.schemas import Detection
 
-# Corner i of ObjectBox.corners_m takes the max x if i & 4, max y if i & 2, max z if i & 1.
-_BOX_EDGES = ((0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7))
-_AXIS_COLOURS_BGR = ((0, 0, 255), (0, 255, 0), (255, 0, 0))
 _TRUE_BOX_BGR = (0, 255, 255)
 _ESTIMATED_BOX_BGR = (0, 165, 255)
 
@@ -39,49 +37,25 @@ def box_corners_model(detection: Detection, K: np.ndarray, box: ObjectBox | None
     return ObjectBox((-size / 2,) * 3, (size,) * 3).corners_m(), size  # type: ignore[arg-type]
 
 
-def projected_box_corners(detection: Detection, K: np.ndarray, box: ObjectBox | None) -> np.ndarray | None:
-    """The box corners (8, 2) in original-image pixels, or None when a corner lies behind the camera."""
-    R = np.asarray(detection.rotation, dtype=np.float64)
-    t = np.asarray(detection.translation_m, dtype=np.float64)
-    corners_model, _ = box_corners_model(detection, K, box)
-    corners_cam = corners_model @ R.T + t
-    if not (corners_cam[:, 2] > 1e-6).all():
-        return None
-    return camera.project(corners_cam, K)
-
-
 def draw_detection(
     image_bgr: np.ndarray, detection: Detection, K: np.ndarray, box: ObjectBox | None = None
 ) -> None:
     """Draw one detection in place: 3D box (true when `box` is given, else estimated), axes, 2D box, label."""
     import cv2
 
-    R = np.asarray(detection.rotation, dtype=np.float64)
-    t = np.asarray(detection.translation_m, dtype=np.float64)
-    _, axis_length = box_corners_model(detection, K, box)
-    axes_cam = np.vstack([t, (np.eye(3) * axis_length) @ R.T + t])
+    corners, axis_length = box_corners_model(detection, K, box)
     thickness = max(1, round(max(image_bgr.shape[:2]) / 400))
-    corners = projected_box_corners(detection, K, box)
-    if corners is not None:
-        colour = _TRUE_BOX_BGR if box is not None else _ESTIMATED_BOX_BGR
-        for a, b in _BOX_EDGES:
-            cv2.line(image_bgr, _pt(corners[a]), _pt(corners[b]), colour, thickness, cv2.LINE_AA)
-    if (axes_cam[:, 2] > 1e-6).all():
-        axes = camera.project(axes_cam, K)
-        for axis, colour in enumerate(_AXIS_COLOURS_BGR):
-            cv2.line(image_bgr, _pt(axes[0]), _pt(axes[axis + 1]), colour, thickness + 1, cv2.LINE_AA)
+    colour = _TRUE_BOX_BGR if box is not None else _ESTIMATED_BOX_BGR
+    draw_box_and_axes(
+        image_bgr, np.asarray(detection.rotation), np.asarray(detection.translation_m), K, corners, colour,
+        axis_length, thickness, thickness + 1,
+    )  # fmt: skip
     x0, y0, x1, y1 = detection.box_xyxy
-    cv2.rectangle(image_bgr, _pt((x0, y0)), _pt((x1, y1)), (200, 200, 200), 1)
+    cv2.rectangle(image_bgr, pixel((x0, y0)), pixel((x1, y1)), (200, 200, 200), 1)
     text = f"{detection.label} {detection.score:.2f} z={detection.depth_m:.2f}m"
     cv2.putText(
-        image_bgr, text, _pt((x0, max(12.0, y0 - 4))), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1
+        image_bgr, text, pixel((x0, max(12.0, y0 - 4))), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1
     )
-
-
-def _pt(xy: object) -> tuple[int, int]:
-    x, y = xy  # type: ignore[misc]
-    # Continuous pixel coordinates -> OpenCV's integer pixel centres, clamped to stay drawable.
-    return int(np.clip(np.floor(x), -32768, 32767)), int(np.clip(np.floor(y), -32768, 32767))
 
 
 def render_detections(

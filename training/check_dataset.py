@@ -450,37 +450,29 @@ def draw_overlay(record: BopImage, models: dict[int, BopObject], out_dir: Path) 
     import cv2
 
     from model import camera
+    from model.drawing import draw_box_and_axes
 
     image = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
     if image is None:
         image = np.zeros((record.height, record.width, 3), np.uint8)
     canvas = (image * 0.6).astype(np.uint8)
-    edges = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
     palette = [(255, 200, 0), (0, 200, 255), (200, 0, 255), (0, 255, 128), (255, 255, 255)]
-
-    def to_cv(uv: np.ndarray) -> np.ndarray:
-        return np.round(uv - 0.5).astype(np.int32)  # BOP pixel centres sit at +0.5, OpenCV's at integers
-
     for index, inst in enumerate(record.instances):
         model = models.get(inst.obj_id)
         if model is None or inst.t_m[2] <= 0:
             continue
         colour = palette[index % len(palette)]
         points = camera.project(model.points_m @ inst.R.T + inst.t_m, record.K)
-        for u, v in to_cv(points):
+        for u, v in np.floor(points).astype(np.int64):
             if 0 <= u < record.width and 0 <= v < record.height:
                 canvas[v, u] = colour
-        corners = to_cv(camera.project(model.bbox_corners_m() @ inst.R.T + inst.t_m, record.K))
-        for a, b in edges:
-            cv2.line(canvas, tuple(map(int, corners[a])), tuple(map(int, corners[b])), colour, 1, cv2.LINE_AA)
-        length = 0.5 * model.diameter_m
-        axes = np.vstack([np.zeros(3), np.eye(3) * length]) @ inst.R.T + inst.t_m
-        ends = to_cv(camera.project(axes, record.K))
-        for axis, bgr in enumerate(((0, 0, 255), (0, 255, 0), (255, 0, 0))):
-            cv2.line(canvas, tuple(map(int, ends[0])), tuple(map(int, ends[axis + 1])), bgr, 2, cv2.LINE_AA)
-        cv2.putText(
-            canvas, str(inst.obj_id), tuple(map(int, ends[0] + 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour
-        )
+        origin = draw_box_and_axes(
+            canvas, inst.R, inst.t_m, record.K, model.bbox_corners_m(), colour, 0.5 * model.diameter_m,
+            thickness=1, axis_thickness=2,
+        )  # fmt: skip
+        if origin is not None:
+            label_at = (origin[0] + 4, origin[1] + 4)
+            cv2.putText(canvas, str(inst.obj_id), label_at, cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{record.split}_{record.scene_id:06d}_{record.im_id:06d}.png"
     cv2.imwrite(str(path), canvas)

@@ -5,17 +5,15 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from model.drawing import draw_box_and_axes
 from training.metrics.auc import accuracy_curve
 
 PRED_RGB = (255, 0, 0)
 GT_RGB = (0, 255, 0)
-_BOX_EDGES = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
 
 
 def table_rows(result: Any, names: Mapping[int, str]) -> list[tuple[str, float, float]]:
@@ -91,22 +89,6 @@ def plot_curves(path: Path, result: Any, names: Mapping[int, str]) -> None:
     plt.close(figure)
 
 
-def draw_box(image: np.ndarray, corners_m: np.ndarray, R, t_m, K, colour: Sequence[int]) -> None:
-    """Draw the projected 3D box edges (in place, RGB image)."""
-    import cv2
-
-    camera = corners_m @ np.asarray(R, np.float64).T + np.asarray(t_m, np.float64).reshape(1, 3)
-    if np.any(camera[:, 2] <= 1e-6):
-        return
-    uv = camera @ np.asarray(K, np.float64).T
-    uv = uv[:, :2] / uv[:, 2:3] - 0.5  # BOP pixel centres at +0.5, OpenCV's at integers
-    for a, b in _BOX_EDGES:
-        p, q = uv[a], uv[b]
-        if np.all(np.abs(np.concatenate([p, q])) < 1e5):
-            start, end = tuple(int(round(v)) for v in p), tuple(int(round(v)) for v in q)
-            cv2.line(image, start, end, tuple(colour), 2, cv2.LINE_AA)
-
-
 def draw_images(folder: Path, result: Any, data: Any, max_images: int) -> list[Path]:
     """Up to `max_images` images with GT (green) and assigned predicted (red) boxes."""
     import cv2
@@ -126,9 +108,10 @@ def draw_images(folder: Path, result: Any, data: Any, max_images: int) -> list[P
         for inst in by_image[key]:
             corners = data.models[inst.obj_id].bbox_corners_m()
             gt = gts[inst.gt_id]
-            draw_box(image, corners, gt.R, gt.t_m, record.K, GT_RGB)
+            draw_box_and_axes(image, gt.R, gt.t_m, record.K, corners, GT_RGB, thickness=2)
             if inst.prediction is not None:
-                draw_box(image, corners, inst.prediction.R, inst.prediction.t_m, record.K, PRED_RGB)
+                pred = inst.prediction
+                draw_box_and_axes(image, pred.R, pred.t_m, record.K, corners, PRED_RGB, thickness=2)
         path = folder / f"{key[0]:06d}_{key[1]:06d}.png"
         cv2.imwrite(str(path), image[:, :, ::-1])
         written.append(path)
