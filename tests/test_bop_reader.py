@@ -14,8 +14,9 @@ from model import camera
 from model.config import ModelConfig
 from model.errors import DatasetError
 from tests.bop_fixtures import make_bop_dataset
-from training.bop import BopDataset, load_targets, ycbv_keyframes, ycbv_records
+from training.bop import BopDataset, load_targets
 from training.data import TARGET_KEYS, PoseDataset, collate, label_map_from_obj_ids
+from training.ycbv import ycbv_keyframes, ycbv_records
 
 SMALL_CONFIG = ModelConfig(input_height=128, input_width=192)
 
