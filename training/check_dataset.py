@@ -6,6 +6,9 @@ the depth values, mesh extents against models_info), the masks against the gt_in
 and K against the image size. Each problem is printed with its file; the exit code is 0 only when none was
 found. With --overlays it draws the projected model points, 3D boxes and axes over some RGB images, so a
 person sees at a glance whether the annotations sit on the objects.
+
+The pixel checks are `training/dataset_pixels.py`, the overlays `training/dataset_overlays.py`, the renders
+`training/dataset_renders.py`.
 """
 
 from __future__ import annotations
@@ -127,6 +130,8 @@ def check_dataset(config: CheckConfig) -> Report:
     """Run every check; a folder that is not BOP at all raises DatasetError."""
     from model.errors import DatasetError
     from training.bop import BopDataset
+    from training.dataset_overlays import draw_overlay
+    from training.dataset_pixels import check_pixels
 
     report = Report()
     dataset = BopDataset(config.root, None if config.models_dir is None else str(config.models_dir))
@@ -165,7 +170,7 @@ def check_dataset(config: CheckConfig) -> Report:
         sample = rng.choice(len(records), size=min(config.sample_images, len(records)), replace=False)
         sampled = [records[i] for i in sorted(sample)]
         report.count("images with pixels checked", len(sampled))
-        _check_pixels(sampled, models, report)
+        check_pixels(sampled, models, report)
         if gt_renderer is not None:
             _write_renders(sampled[: config.num_overlays], gt_renderer, config.renders_dir, report)
         if overlay_budget > 0 and config.overlays_dir is not None:
@@ -348,92 +353,8 @@ def _check_annotations(records: list[BopImage], models: dict[int, BopObject], re
             )
 
 
-def _check_pixels(records: list[BopImage], models: dict[int, BopObject], report: Report) -> None:
-    """Image sizes, masks against gt_info, and depth (times depth_scale) against the poses."""
-    import cv2
-
-    depth_ratios: dict[Path, list[float]] = {}
-    for record in records:
-        image = cv2.imread(str(record.rgb_path), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            report.problem(record.rgb_path, "cannot read image")
-            continue
-        if image.shape[:2] != (record.height, record.width):
-            report.problem(
-                record.rgb_path,
-                f"image is {image.shape[1]}x{image.shape[0]}, other images of its scene are "
-                f"{record.width}x{record.height}",
-            )
-            continue
-        depth = None
-        if record.depth_path is not None:
-            raw = cv2.imread(str(record.depth_path), cv2.IMREAD_UNCHANGED)
-            if raw is None or raw.shape[:2] != image.shape[:2]:
-                report.problem(record.depth_path, "depth image unreadable or of another size than the RGB")
-            elif raw.dtype != np.uint16:
-                report.problem(record.depth_path, f"depth must be 16-bit PNG, got {raw.dtype}")
-            else:
-                depth = raw.astype(np.float64) * record.depth_scale
-        info_path = record.rgb_path.parent.parent / "scene_gt_info.json"
-        for inst in record.instances:
-            where = f"[{record.im_id}[{inst.gt_id}]"
-            mask = cv2.imread(str(inst.mask_path), cv2.IMREAD_GRAYSCALE)
-            visib = cv2.imread(str(inst.mask_visib_path), cv2.IMREAD_GRAYSCALE)
-            if mask is None or visib is None:
-                continue  # missing files are reported by _check_scene_files
-            if mask.shape != image.shape[:2] or visib.shape != image.shape[:2]:
-                report.problem(inst.mask_visib_path, "mask size differs from the image size")
-                continue
-            mask, visib = mask > 0, visib > 0
-            n_visib, n_all = int(visib.sum()), int(mask.sum())
-            tolerance = max(2, int(0.01 * max(n_visib, inst.px_count_visib)))
-            if abs(n_visib - inst.px_count_visib) > tolerance:
-                report.problem(
-                    info_path,
-                    f"{where}.px_count_visib] is {inst.px_count_visib} but mask_visib has {n_visib} px",
-                )
-            x, y, w, h = inst.bbox_obj
-            fully_inside = x >= 0 and y >= 0 and x + w <= record.width and y + h <= record.height
-            if fully_inside and abs(n_all - inst.px_count_all) > max(2, int(0.01 * n_all)):
-                report.problem(
-                    info_path, f"{where}.px_count_all] is {inst.px_count_all} but mask has {n_all} px"
-                )
-            if n_visib and (visib & ~mask).sum() > 0.01 * n_visib:
-                report.problem(inst.mask_visib_path, "visible mask extends outside the full mask")
-            if n_visib:
-                ys, xs = np.nonzero(visib)
-                box = (
-                    int(xs.min()),
-                    int(ys.min()),
-                    int(xs.max() - xs.min() + 1),
-                    int(ys.max() - ys.min() + 1),
-                )
-                if max(abs(a - b) for a, b in zip(box, inst.bbox_visib, strict=True)) > 1:
-                    report.problem(
-                        info_path,
-                        f"{where}.bbox_visib] is {list(inst.bbox_visib)}, mask_visib gives {list(box)}",
-                    )
-            model = models.get(inst.obj_id)
-            if depth is not None and model is not None and n_visib >= 20:
-                values = depth[visib & (depth > 0)]
-                if len(values) >= 10:
-                    camera_path = record.rgb_path.parent.parent / "scene_camera.json"
-                    depth_ratios.setdefault(camera_path, []).append(
-                        float(np.median(values)) / (inst.t_m[2] * 1000)
-                    )
-    for camera_path, ratios in depth_ratios.items():
-        median = float(np.median(ratios))
-        if not 0.8 < median < 1.25:
-            factor = 1.0 / median
-            report.problem(
-                camera_path,
-                f"depth png x depth_scale puts the objects at {median:.3g} x their pose depth: depth_scale "
-                f"looks off by a factor of about {factor:.3g}",
-            )
-
-
 # ----------------------------------------------------------------------------------------------------------
-# Overlays and renders
+# Renders
 
 
 def _write_renders(records: list[BopImage], renderer: object, out_dir: Path, report: Report) -> None:
@@ -443,37 +364,3 @@ def _write_renders(records: list[BopImage], renderer: object, out_dir: Path, rep
         path, agreements = write_render_view(record, renderer, out_dir)
         parts = [f"obj {a.obj_id}: NCC {a.ncc:.2f}, box {a.bbox_offset_px:.0f} px" for a in agreements]
         report.renders.append(f"render: {path}  " + "; ".join(parts))
-
-
-def draw_overlay(record: BopImage, models: dict[int, BopObject], out_dir: Path) -> Path:
-    """Draw model points, the 3D box and the axes (x red, y green, z blue) of every instance."""
-    import cv2
-
-    from model import camera
-    from model.drawing import draw_box_and_axes
-
-    image = cv2.imread(str(record.rgb_path), cv2.IMREAD_COLOR)
-    if image is None:
-        image = np.zeros((record.height, record.width, 3), np.uint8)
-    canvas = (image * 0.6).astype(np.uint8)
-    palette = [(255, 200, 0), (0, 200, 255), (200, 0, 255), (0, 255, 128), (255, 255, 255)]
-    for index, inst in enumerate(record.instances):
-        model = models.get(inst.obj_id)
-        if model is None or inst.t_m[2] <= 0:
-            continue
-        colour = palette[index % len(palette)]
-        points = camera.project(model.points_m @ inst.R.T + inst.t_m, record.K)
-        for u, v in np.floor(points).astype(np.int64):
-            if 0 <= u < record.width and 0 <= v < record.height:
-                canvas[v, u] = colour
-        origin = draw_box_and_axes(
-            canvas, inst.R, inst.t_m, record.K, model.bbox_corners_m(), colour, 0.5 * model.diameter_m,
-            thickness=1, axis_thickness=2,
-        )  # fmt: skip
-        if origin is not None:
-            label_at = (origin[0] + 4, origin[1] + 4)
-            cv2.putText(canvas, str(inst.obj_id), label_at, cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / f"{record.split}_{record.scene_id:06d}_{record.im_id:06d}.png"
-    cv2.imwrite(str(path), canvas)
-    return path
