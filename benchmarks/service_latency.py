@@ -27,9 +27,8 @@ from pathlib import Path
 import httpx
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "loadtest"))
-from loadtest import print_report, run_http, run_raw_engine, synthetic_jpeg  # noqa: E402
+sys.path.insert(0, str(REPO))  # run as `python benchmarks/service_latency.py`
+from loadtest.loadtest import print_report, run_http, run_raw_engine, synthetic_jpeg  # noqa: E402
 
 ROOM_CLI = """
 import argparse, importlib, sys

@@ -26,12 +26,9 @@ import httpx
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "loadtest"))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_latency import INTRINSICS, resident_mib, start_server  # noqa: E402
-
-from loadtest import Report, print_report, run_http, synthetic_jpeg  # noqa: E402
+sys.path.insert(0, str(REPO))  # run as `python benchmarks/soak.py`
+from benchmarks.service_latency import INTRINSICS, resident_mib, start_server  # noqa: E402
+from loadtest.loadtest import Report, print_report, run_http, synthetic_jpeg  # noqa: E402
 
 BUNDLED = REPO / "model" / "weights" / "tinydetr_pose_synth_ycbv.onnx"
 MAX_DURATION_S = 3600.0

@@ -26,11 +26,9 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as `python benchmarks/train_step.py`
 
-from latency import matmul_flops_per_second  # noqa: E402
-
+from benchmarks.latency import matmul_flops_per_second  # noqa: E402
 from model.config import ModelConfig  # noqa: E402
 from model.tinydetr_pose import build_model  # noqa: E402
 from training.config import OptimConfig  # noqa: E402

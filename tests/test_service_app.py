@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import json
 import struct
-import sys
 import zlib
 from pathlib import Path
 
@@ -15,12 +14,10 @@ import pytest
 from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 
-sys.path.insert(0, str(Path(__file__).parent))
-from service_onnx_graph import build_contract_graph  # noqa: E402
-
-from service.app import create_app  # noqa: E402
-from service.engine import load_engine  # noqa: E402
-from service.settings import ServiceSettings  # noqa: E402
+from service.app import create_app
+from service.engine import load_engine
+from service.settings import ServiceSettings
+from tests.service_onnx_graph import build_contract_graph
 
 INTRINSICS = {"fx": "500", "fy": "500", "cx": "320", "cy": "240"}
 
@@ -440,7 +437,7 @@ def test_visualize_draws_the_true_projected_box_corners(objects_client: TestClie
     assert response.status_code == 200
     drawn = decode(response.content)
     plain_frame = decode(_jpeg())
-    from service_onnx_graph import OBJECT_METADATA
+    from tests.service_onnx_graph import OBJECT_METADATA
 
     app_corners = _project_corners(
         det, OBJECT_METADATA["object_box_min_m"][0], OBJECT_METADATA["object_box_size_m"][0], K

@@ -10,7 +10,6 @@ import asyncio
 import http.client
 import signal
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
@@ -19,18 +18,13 @@ from urllib.parse import urlparse
 import pytest
 from fastapi.testclient import TestClient
 
-sys.path.insert(0, str(Path(__file__).parent))
-from service_exported_engine import REPO, session_engine  # noqa: E402
-from service_onnx_graph import build_contract_graph  # noqa: E402
-
-sys.path.insert(0, str(REPO / "loadtest"))
-sys.path.insert(0, str(REPO / "benchmarks"))
-from service_latency import start_server  # noqa: E402
-
-from loadtest import encode_predict_body, run_http, synthetic_jpeg  # noqa: E402
-from service.app import create_app  # noqa: E402
-from service.draining import Drain  # noqa: E402
-from service.settings import ServiceSettings  # noqa: E402
+from benchmarks.service_latency import start_server
+from loadtest.loadtest import encode_predict_body, run_http, synthetic_jpeg
+from service.app import create_app
+from service.draining import Drain
+from service.settings import ServiceSettings
+from tests.service_exported_engine import session_engine
+from tests.service_onnx_graph import build_contract_graph
 
 INTRINSICS = (600.0, 600.0, 320.0, 240.0)
 FIELDS = {"fx": "600", "fy": "600", "cx": "320", "cy": "240"}

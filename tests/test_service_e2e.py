@@ -4,7 +4,6 @@ openapi.yaml as the response contract, and schemathesis finding no 5xx."""
 from __future__ import annotations
 
 import asyncio
-import sys
 import time
 from pathlib import Path
 
@@ -14,10 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-sys.path.insert(0, str(Path(__file__).parent))
-from service_exported_engine import REPO, running_server, session_engine  # noqa: E402
-
-from service.client import AsyncTinyPoseClient, ServiceError, TinyPoseClient  # noqa: E402
+from service.client import AsyncTinyPoseClient, ServiceError, TinyPoseClient
+from tests.service_exported_engine import REPO, running_server, session_engine
 
 pytestmark = pytest.mark.slow
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
@@ -96,9 +93,8 @@ def test_async_client_against_the_real_server(server: str) -> None:
 
 
 def test_load_generator_is_bounded_and_counts_every_request(server: str, engine_path: Path) -> None:
-    sys.path.insert(0, str(REPO / "loadtest"))
-    from loadtest import main as loadtest_main
-    from loadtest import run_http, run_raw_engine
+    from loadtest.loadtest import main as loadtest_main
+    from loadtest.loadtest import run_http, run_raw_engine
 
     frame = rendered_frame()
     closed = run_http(server, frame, (600.0, 600.0, 320.0, 240.0), "concurrency", 2, 0, 30.0, max_requests=6)

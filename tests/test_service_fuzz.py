@@ -16,9 +16,8 @@ import httpx
 import pytest
 import yaml
 
-sys.path.insert(0, str(Path(__file__).parent))
-from service_exported_engine import REPO, running_server  # noqa: E402
-from service_fuzz_hooks import CLASSES_ENV  # noqa: E402
+from tests.service_exported_engine import REPO, running_server
+from tests.service_fuzz_hooks import CLASSES_ENV
 
 pytestmark = pytest.mark.slow
 MODEL = REPO / "model" / "weights" / "tinydetr_pose_synth_ycbv.onnx"
