@@ -1,4 +1,5 @@
-"""Batch-1 CPU latency of TinyDETR-Pose: eager PyTorch and onnxruntime, against this CPU's FLOP bound.
+"""Batch-1 CPU latency of TinyDETR-Pose: eager PyTorch and onnxruntime (the standard, TensorRT-compatible
+graph and the fused-attention one), against this CPU's FLOP bound.
 
 The FLOP bound is the model's FLOPs (2 x MAC, `model.flops`) divided by the float32 matmul throughput
 measured in the same run with the same thread count; `ratio` = median latency / bound, so 1.0 would mean
@@ -29,6 +30,23 @@ def timed(fn: Callable[[], object], runs: int, warmup: int) -> list[float]:
         start = time.perf_counter()
         fn()
         times.append(time.perf_counter() - start)
+    return times
+
+
+def interleaved(
+    fns: list[Callable[[], object]], runs: int, warmup: int, rounds: int = 4
+) -> list[list[float]]:
+    """Times of each function, measured in `rounds` alternating slices (A B B A ...), so that the machine's
+    drift between minutes falls on all of them alike."""
+    for fn in fns:
+        for _ in range(warmup):
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
+    per_round = max(1, runs // rounds)
+    for r in range(rounds):
+        order = range(len(fns)) if r % 2 == 0 else reversed(range(len(fns)))
+        for i in order:
+            times[i] += timed(fns[i], per_round, warmup=0)
     return times
 
 
@@ -72,15 +90,20 @@ def main() -> None:
             intrinsics = default_intrinsics(height, width)[None]
             with torch.no_grad():
                 eager = timed(lambda x=images, k=intrinsics: model(x, k), args.runs, args.warmup)
-            path = export_onnx(model, Path(tmp) / f"model_{height}x{width}.onnx", (height, width))
             options = ort.SessionOptions()
             options.intra_op_num_threads = args.threads
             options.inter_op_num_threads = 1
             options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-            session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
             feed = {"images": images.numpy(), "intrinsics": intrinsics.numpy()}
-            onnx_times = timed(lambda s=session, f=feed: s.run(None, f), args.runs, args.warmup)
-            rows.append((height, width, flops, eager, onnx_times))
+            sessions = []
+            for fused in (False, True):
+                name = f"model_{height}x{width}_{'fused' if fused else 'standard'}.onnx"
+                path = export_onnx(model, Path(tmp) / name, (height, width), fused_attention=fused)
+                sessions.append(ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"]))
+            standard, fused = interleaved(
+                [lambda s=s, f=feed: s.run(None, f) for s in sessions], args.runs, args.warmup
+            )
+            rows.append((height, width, flops, eager, standard, fused))
     gemm_after = matmul_flops_per_second()
     gemm = max(gemm_before, gemm_after)
 
@@ -88,12 +111,20 @@ def main() -> None:
         f"CPU: {args.threads} threads, float32 matmul {gemm / 1e9:.1f} GFLOP/s "
         f"(1024^3 GEMM, before {gemm_before / 1e9:.1f} / after {gemm_after / 1e9:.1f}; the faster is used)"
     )
-    print(f"median and min of {args.runs} runs after {args.warmup} warm-ups, batch 1; GFLOPs = 2 x MAC\n")
+    print(
+        f"median and min of {args.runs} runs after {args.warmup} warm-ups, batch 1, the two onnxruntime "
+        "graphs in interleaved rounds; GFLOPs = 2 x MAC\n"
+    )
     print("| input HxW | GFLOPs | FLOP bound ms | path | median ms | min ms | median / bound |")
     print("|---|---:|---:|---|---:|---:|---:|")
-    for height, width, flops, eager, onnx_times in rows:
+    for height, width, flops, eager, standard, fused in rows:
         bound = flops / gemm * 1e3
-        for name, times in (("eager PyTorch", eager), ("onnxruntime", onnx_times)):
+        paths = (
+            ("eager PyTorch", eager),
+            ("onnxruntime, standard graph (TensorRT-compatible)", standard),
+            ("onnxruntime, fused attention (`--fused-attention`)", fused),
+        )
+        for name, times in paths:
             median = statistics.median(times) * 1e3
             print(
                 f"| {height}x{width} | {flops / 1e9:.2f} | {bound:.1f} | {name} | {median:.1f} | "

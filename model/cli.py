@@ -62,6 +62,12 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         help="store the weights as float16 (half the file; computation stays float32)",
     )
     parser.add_argument(
+        "--fused-attention",
+        action="store_true",
+        help="write the encoder's attention as onnxruntime's fused MultiHeadAttention (onnxruntime on CPU "
+        "or CUDA; TensorRT cannot load it): see the latency table of the README",
+    )
+    parser.add_argument(
         "--save-inference-checkpoint",
         type=Path,
         metavar="PT",
@@ -157,6 +163,7 @@ def run_export(args: argparse.Namespace) -> int:
         objects=checkpoint.metadata if checkpoint else None,
         fp16_weights=args.fp16_weights,
         score_threshold=args.score_threshold,
+        fused_attention=args.fused_attention,
     )
     if args.save_inference_checkpoint is not None:
         _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)

@@ -244,11 +244,14 @@ def export_onnx(
     objects: dict | None = None,
     fp16_weights: bool = False,
     score_threshold: float | None = None,
+    fused_attention: bool = False,
 ) -> Path:
     """Export `model` (a TinyDETRPose) with decoding to one ONNX file and write the metadata.
 
     The export size defaults to the config's; a different size is written into the metadata's config too.
     `score_threshold` becomes the engine's default threshold (`tinypose.score_threshold`).
+    `fused_attention` writes the encoder's attention as onnxruntime's MultiHeadAttention
+    (`model.fused_attention`): faster there, not loadable by TensorRT; `tinypose.attention` says which.
     """
     import onnx
 
@@ -257,6 +260,12 @@ def export_onnx(
         config = config.replace(input_height=int(input_hw[0]), input_width=int(input_hw[1]))
     height, width = config.input_height, config.input_width
     wrapped = prepare_for_export(model, (height, width), config.num_select, native_layer_norm)
+    custom_opsets = None
+    if fused_attention:
+        from model.fused_attention import ORT_DOMAIN, ORT_DOMAIN_VERSION, fuse_encoder_attention
+
+        fuse_encoder_attention(wrapped)
+        custom_opsets = {ORT_DOMAIN: ORT_DOMAIN_VERSION}
     images = torch.zeros(1, 3, height, width)
     intrinsics = default_intrinsics(height, width)[None]
     output = Path(output)
@@ -277,9 +286,12 @@ def export_onnx(
             opset_version=opset,
             do_constant_folding=True,
             dynamo=False,
+            custom_opsets=custom_opsets,
         )
     proto = onnx.load(str(tmp))
-    for key, value in export_metadata(config, model_version, objects, score_threshold).items():
+    metadata = export_metadata(config, model_version, objects, score_threshold)
+    metadata[metadata_key("attention")] = "fused" if fused_attention else "standard"
+    for key, value in metadata.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     if fp16_weights:

@@ -57,11 +57,19 @@ class CAEAttention(nn.Module):
         self.q_bias = nn.Parameter(torch.zeros(dim))
         self.v_bias = nn.Parameter(torch.zeros(dim))
         self.proj = nn.Linear(dim, dim)
+        self.fused_export = (
+            False  # export the core as onnxruntime's MultiHeadAttention (model.fused_attention)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, tokens, dim = x.shape
         bias = torch.cat([self.q_bias, torch.zeros_like(self.q_bias), self.v_bias])
         qkv = F.linear(x, self.qkv.weight, bias)
+        if self.fused_export and torch.onnx.is_in_onnx_export():
+            from model.fused_attention import FusedAttention
+
+            q, k, v = qkv[..., :dim], qkv[..., dim : 2 * dim], qkv[..., 2 * dim :]
+            return self.proj(FusedAttention.apply(q, k, v, self.num_heads, self.scale))
         qkv = qkv.reshape(batch, tokens, 3, self.num_heads, dim // self.num_heads).permute(2, 0, 3, 1, 4)
         # An explicit scale keeps the exported graph from computing 1/sqrt(d) from runtime shapes.
         out = scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], self.scale)
