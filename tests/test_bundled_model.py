@@ -73,7 +73,7 @@ def test_another_camera_scores_like_the_training_camera(heldout_measured):
     assert other["auc_adds_mean"] >= main["auc_adds_mean"] - OTHER_CAMERA_GAP, (main, other)
 
 
-def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool) -> tuple[float, float]:
+def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool, threshold: float) -> tuple[float, float]:
     """(mean ADD-S AUC, detection recall) of the held-out split posted through the service's own pipeline:
     the JPEG files' bytes, header checks, decode, letterbox, engine, detections in original pixels."""
     import numpy as np
@@ -82,7 +82,7 @@ def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool) -> tuple[float
     from service.pipeline import LocalPredictor, PredictOptions
     from training.evaluation.data import load_evaluation_data
     from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
-    from training.evaluation.heldout import DETECTION_SCORE_THRESHOLD, HELDOUT_SPLIT
+    from training.evaluation.heldout import HELDOUT_SPLIT
     from training.evaluation.results_csv import Prediction
 
     data = load_evaluation_data(root, HELDOUT_SPLIT)
@@ -99,7 +99,7 @@ def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool) -> tuple[float
             for d in response.detections
         ]  # fmt: skip
     result = evaluate_predictions(data.records, data.models, predictions, EvaluationConfig(bop=False))
-    return result.auc_adds.mean, result.detection_recall(DETECTION_SCORE_THRESHOLD)
+    return result.auc_adds.mean, result.detection_recall(threshold)
 
 
 @pytest.mark.slow
@@ -108,11 +108,16 @@ def test_the_service_answers_with_the_pinned_accuracy(heldout_root, heldout_meas
     With full decode the two must agree; the served default (libjpeg's reduced decode, pixels within half
     a grey level) must keep the pinned accuracy too."""
     measured = heldout_measured["test_synt"]
-    full_auc, full_recall = _service_pipeline_metrics(heldout_root, fast_jpeg_decode=False)
+    threshold = measured["detection_score_threshold"]
+    full_auc, full_recall = _service_pipeline_metrics(
+        heldout_root, fast_jpeg_decode=False, threshold=threshold
+    )
     assert full_auc == pytest.approx(measured["auc_adds_mean"], abs=0.05)
     assert full_recall == pytest.approx(measured["detection_recall"], abs=0.05)
     pin = pinned("test_synt")
-    fast_auc, fast_recall = _service_pipeline_metrics(heldout_root, fast_jpeg_decode=True)
+    fast_auc, fast_recall = _service_pipeline_metrics(
+        heldout_root, fast_jpeg_decode=True, threshold=threshold
+    )
     assert fast_auc >= pin["auc_adds_mean"] - ALLOWED_DROP, (fast_auc, pin["auc_adds_mean"])
     assert fast_recall >= pin["detection_recall"] - ALLOWED_DROP, (fast_recall, pin["detection_recall"])
 

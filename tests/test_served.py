@@ -75,11 +75,11 @@ def test_precision_recall_and_the_per_instance_report() -> None:
 def test_the_threshold_to_serve() -> None:
     sweep = [ThresholdPoint(0.1, 0.6, 0.95), ThresholdPoint(0.3, 0.92, 0.85), ThresholdPoint(0.5, 0.97, 0.6),
              ThresholdPoint(0.9, 1.0, 0.0)]  # fmt: skip
-    assert choose_threshold(sweep).threshold == 0.3  # highest recall at precision >= 0.9
-    assert choose_threshold(sweep, min_precision=0.95).threshold == 0.5
-    # None qualifies (the empty answer at 0.9 does not count): the best F1, 0.88 at 0.3 against 0.74 at 0.1.
+    assert choose_threshold(sweep).threshold == 0.3  # the best F1: 0.88 at 0.3, against 0.74 at 0.1
+    assert choose_threshold(sweep[:1] + sweep[2:]).threshold == 0.5  # 0.741 at 0.5 against 0.735 at 0.1
+    assert choose_threshold(sweep, min_precision=0.95).threshold == 0.5  # highest recall at precision >= 0.95
+    # None qualifies (the empty answer at 0.9 does not count): the best F1 again.
     assert choose_threshold(sweep, min_precision=0.99).threshold == 0.3
-    assert choose_threshold(sweep[:1] + sweep[2:], min_precision=0.99).threshold == 0.5
     served = ServedAnswers([[_detection(1, 0.9, (10, 10, 50, 50))], []], (1, 2), 0.5)
     points = threshold_sweep(RECORDS, MODELS, served, thresholds=(0.5, 0.95))
     assert [(p.precision, p.recall) for p in points] == [(1.0, pytest.approx(1 / 3)), (1.0, 0.0)]

@@ -69,7 +69,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--calibrate",
         action="store_true",
         help="with --served: precision and recall of the served answer at thresholds 0.05-0.95 and the "
-        "threshold to serve (highest recall at precision >= 0.9); run it on a validation split",
+        "threshold to serve (the best F1, or see --min-precision); run it on a validation split",
+    )
+    parser.add_argument(
+        "--min-precision",
+        type=float,
+        metavar="P",
+        help="with --calibrate: the threshold of highest recall among those with precision >= P",
     )
     parser.add_argument(
         "--error-budget",
@@ -150,7 +156,7 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
             for point in sweep:
                 print(f"threshold {point.threshold:.2f}: precision {point.precision:.3f}, "
                       f"recall {point.recall:.3f}")  # fmt: skip
-            chosen = choose_threshold(sweep)
+            chosen = choose_threshold(sweep, args.min_precision)
             print(f"threshold to serve: {chosen.threshold:.2f} (precision {chosen.precision:.3f}, "
                   f"recall {chosen.recall:.3f}); set it with tinypose export --score-threshold")  # fmt: skip
             summary["served"]["calibration"] = {"chosen": chosen.threshold,

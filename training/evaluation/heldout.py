@@ -42,8 +42,6 @@ SPLITS = {
 }
 # The bundled model's goal on the sample frame: every visible object within this fraction of its diameter.
 SAMPLE_ADDS_DIAMETER_FRACTION = 0.1
-# A detection "counts" for the recall figure from this score on: the service's default threshold.
-DETECTION_SCORE_THRESHOLD = 0.5
 
 
 def generate_heldout(root: Path, models_dir: Path, split: str = HELDOUT_SPLIT) -> Path:
@@ -124,9 +122,11 @@ def evaluate_engine(onnx_path: Path, root: Path, split: str = HELDOUT_SPLIT) -> 
     from training.evaluation.served import score_answers, serve_records
 
     data, result = _evaluate_split(onnx_path, root, split)
-    served = score_answers(data.records, data.models, serve_records(onnx_path, data.records))
+    answers = serve_records(onnx_path, data.records)
+    served = score_answers(data.records, data.models, answers)
     unsuppressed = serve_records(onnx_path, data.records, suppress_duplicates=False)
     with_duplicates = score_answers(data.records, data.models, unsuppressed)
+    threshold = answers.default_threshold  # a detection "counts" for the recall from the served threshold on
     return {
         "split": {"synth_args": list(SPLITS[split]), "name": split, "images": len(data.records)},
         "instances": len(result.instances),
@@ -134,8 +134,8 @@ def evaluate_engine(onnx_path: Path, root: Path, split: str = HELDOUT_SPLIT) -> 
         "auc_add_s_mean": result.auc_add_s.mean,
         "auc_adds_per_object": {str(k): v for k, v in sorted(result.auc_adds.per_object.items())},
         "auc_add_s_per_object": {str(k): v for k, v in sorted(result.auc_add_s.per_object.items())},
-        "detection_recall": result.detection_recall(DETECTION_SCORE_THRESHOLD),
-        "detection_score_threshold": DETECTION_SCORE_THRESHOLD,
+        "detection_recall": result.detection_recall(threshold),
+        "detection_score_threshold": threshold,
         "served_answer": served.to_dict(),
         "served_answer_without_duplicate_suppression": with_duplicates.to_dict(),
     }

@@ -220,11 +220,15 @@ def threshold_sweep(
     return out
 
 
-def choose_threshold(sweep: Sequence[ThresholdPoint], min_precision: float = 0.9) -> ThresholdPoint:
-    """The threshold to serve by default: the highest recall among those with at least `min_precision`
-    (the lowest such threshold on ties; an empty answer does not count), else the best F1. Calibrate on a
+def choose_threshold(sweep: Sequence[ThresholdPoint], min_precision: float | None = None) -> ThresholdPoint:
+    """The threshold to serve by default: the best F1 (a person wants the objects that are there and few
+    others), or with `min_precision` the highest recall among the thresholds that reach it (the lowest such
+    threshold on ties; an empty answer does not count), falling back to the best F1. Calibrate on a
     validation split, not on the test."""
-    good = [p for p in sweep if p.precision >= min_precision and p.recall > 0]
-    if good:
-        return max(good, key=lambda p: (p.recall, -p.threshold))
-    return max(sweep, key=lambda p: 2 * p.precision * p.recall / max(p.precision + p.recall, 1e-9))
+    if min_precision is not None:
+        good = [p for p in sweep if p.precision >= min_precision and p.recall > 0]
+        if good:
+            return max(good, key=lambda p: (p.recall, -p.threshold))
+    return max(
+        sweep, key=lambda p: (2 * p.precision * p.recall / max(p.precision + p.recall, 1e-9), -p.threshold)
+    )
