@@ -8,8 +8,8 @@ on 127.0.0.1 and reports: /predict p50 at concurrency 1 on a 640x480 JPEG vs the
 (target: at least 90 %), and the server's resident memory after warm-up.
 
 The c=1 comparison runs in `--rounds` interleaved pairs (HTTP then raw, then raw then HTTP, ...) and reports
-the median of the per-round differences: on a shared VM the engine's own latency drifts between minutes by
-more than the overhead being measured, and adjacent slices see the same drift.
+the median of the per-round differences: on a shared machine the engine's own latency drifts between minutes
+by more than the overhead being measured, and adjacent slices see the same drift.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 `tests/data/` holds what this project compiled or generated itself (LW-DETR-tiny's state-dict key list, the
 metric vectors made with bop_toolkit, the CRD schemas). Other projects' files (the textured YCB scans, the
 real YCB-V frames, PoseCNN's keyframe list, a BOP19 result file from bop_toolkit's tests) stay in the `shared`
-folder next to the clone (`<clone>/../shared/reference/`, or the folder named by TINYPOSE_REFERENCE): tests
+folder next to the clone (`shared/reference/` beside it, or the folder named by TINYPOSE_REFERENCE): tests
 read them from there, never copy them, and skip with a one-line reason where it is absent.
 
 Helper modules in this folder are imported as `tests.NAME` (the repository root is on pytest's path).
