@@ -6,6 +6,9 @@
 #       --scenes 30 --images-per-scene 100 --seed 11 --workers 2 --objects-per-image 3,5 --split train_synt
 #   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
 #       --scenes 1 --images-per-scene 100 --seed 12 --workers 2 --objects-per-image 3,5 --split val_synt
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 13 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
+#       --split train_synt2
 # The other fifteen YCB-V objects of the models folder appear as unannotated distractors.
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
 # * 6 of the 21 YCB-V objects (cracker box, tomato soup can, mustard bottle, bleach cleanser, mug, power
@@ -19,7 +22,7 @@
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.
 name: synth-ycbv
-epochs: 6
+epochs: 3
 batch_size: 4
 accumulate: 2
 sizes: []
@@ -39,7 +42,7 @@ init:
   path: model/weights/tinydetr_pose_synth_ycbv.pt
 data:
   root: data/synth-ycbv-tex
-  train_splits: [train_synt]
+  train_splits: [train_synt, train_synt2]
   val_split: val_synt
   objects: [2, 4, 5, 12, 14, 15]
   max_val_images: 60
@@ -50,7 +53,7 @@ optim:
   lr_encoder: 3.0e-4
   schedule: constant
   warmup_steps: 50
-  lr_drop_step: 2000
+  lr_drop_step: 1500
 ema:
   enabled: true
   decay: 0.996
