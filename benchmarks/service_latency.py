@@ -2,33 +2,40 @@
 
     python benchmarks/service_latency.py [--model FILE.onnx] [--duration 15]
 
-Without --model it exports a random-init 640x512 engine with the real exporter. It starts `tinypose serve`
-on 127.0.0.1 and reports: /predict p50 at concurrency 1 on a 640x480 JPEG vs the raw engine's p50
-(target: at most +5 ms), /predict throughput at concurrency 4 vs the raw engine's back-to-back throughput
-(target: at least 90 %), and the server's resident memory after warm-up.
+Without --model it exports a random-init engine of --height x --width (default 512x640, with the fused
+attention of the CPU engines) with the real exporter; any exported engine, e.g. a 640x640 one, is measured
+with --model. It starts `tinypose serve` on 127.0.0.1 and prints one table: /predict p50 at concurrency 1 on
+a 640x480 JPEG against the raw engine's p50 (the tax; target: at most +5 ms), /predict throughput at
+concurrency 4 against the raw engine's best back-to-back throughput (the ratio; target: at least 90 %),
+where the tax goes (the response's stage timings, the engine call inside the server against the raw one,
+CPU time per request), and the server's resident memory.
 
 The c=1 comparison runs in `--rounds` interleaved pairs (HTTP then raw, then raw then HTTP, ...) and reports
 the median of the per-round differences: on a shared machine the engine's own latency drifts between minutes
-by more than the overhead being measured, and adjacent slices see the same drift.
+by more than the overhead being measured, and adjacent slices see the same drift. The per-request tax
+(client latency minus the engine call the same request made inside the server) does not depend on that
+drift at all, and CPU time per request (all threads of the server, against the raw engine's process) shows
+what the server spends besides the engine even where another load takes the cores.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from functools import partial
+from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # run as `python benchmarks/service_latency.py`
-from loadtest.loadtest import print_report, run_http, run_raw_engine, synthetic_jpeg  # noqa: E402
+from loadtest.loadtest import Report, print_report, run_http, run_raw_engine, synthetic_jpeg  # noqa: E402
 
 ROOM_CLI = """
 import argparse, importlib, sys
@@ -42,9 +49,15 @@ INTRINSICS = (600.0, 600.0, 320.0, 240.0)
 
 def export_engine(path: Path, height: int, width: int) -> Path:
     command = [sys.executable, "-c", ROOM_CLI, "model.cli", "export", "--random-init", "--output", str(path),
-               "--height", str(height), "--width", str(width)]  # fmt: skip
+               "--height", str(height), "--width", str(width), "--fused-attention"]  # fmt: skip
     subprocess.run(command, cwd=REPO, check=True, capture_output=True, timeout=900)
     return path
+
+
+def cpu_seconds(pid: int) -> float:
+    """User and system CPU time of a process, all its threads (clock ticks of /proc/PID/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def resident_mib(pid: int) -> float:
@@ -75,31 +88,94 @@ def start_server(model: Path, extra: list[str]) -> tuple[subprocess.Popen, str]:
     raise SystemExit("server not ready in 300 s")
 
 
-def interleaved_c1(url: str, model: Path, image: bytes, rounds: int, duration_s: float) -> list[tuple]:
-    """(http, raw) reports of `rounds` adjacent c=1 slices, alternating which of the two goes first."""
-    measure_http = partial(run_http, url, image, INTRINSICS, "concurrency", 1, 0, duration_s, None)
-    measure_raw = partial(run_raw_engine, model, image, INTRINSICS, 1, duration_s, None)
-    pairs = []
+@dataclass
+class C1Round:
+    http: Report  # with the server's CPU time per request
+    raw: Report
+    stages: list[tuple[float, dict]]  # (client latency ms, the response's timings) per request
+
+
+def measure_http(
+    url: str, pid: int, image: bytes, concurrency: int, duration_s: float
+) -> tuple[Report, list[tuple[float, dict]]]:
+    """/predict in a closed loop, with the server's CPU time per request and each response's timings."""
+    stages: list[tuple[float, dict]] = []
+    cpu_before = cpu_seconds(pid)
+    report = run_http(url, image, INTRINSICS, "concurrency", concurrency, 0, duration_s, None,
+                      stage_timings=stages)  # fmt: skip
+    if report.requests:
+        report.cpu_ms_per_request = (cpu_seconds(pid) - cpu_before) * 1e3 / report.requests
+    report.name = f"http c={concurrency}"
+    return report, stages
+
+
+def interleaved_c1(url: str, pid: int, model: Path, image: bytes, rounds: int, duration_s: float) -> list:
+    """`rounds` adjacent c=1 slices of HTTP and the raw engine, alternating which of the two goes first."""
+    measured = []
     for index in range(rounds):
         if index % 2 == 0:
-            http = measure_http()
-            raw = measure_raw()
+            http, stages = measure_http(url, pid, image, 1, duration_s)
+            raw = run_raw_engine(model, image, INTRINSICS, 1, duration_s, None)
         else:
-            raw = measure_raw()
-            http = measure_http()
-        pairs.append((http, raw))
-    return pairs
+            raw = run_raw_engine(model, image, INTRINSICS, 1, duration_s, None)
+            http, stages = measure_http(url, pid, image, 1, duration_s)
+        measured.append(C1Round(http, raw, stages))
+    return measured
+
+
+def median(values: list[float]) -> float:
+    return statistics.median(values) if values else float("nan")
+
+
+def print_table(rounds: list[C1Round], raw4: Report, http4: Report, rss: tuple[float, float]) -> None:
+    """One markdown table: the tax and the ratio, then where the time goes."""
+    stages = [item for one in rounds for item in one.stages]
+    timing = {key: median([t[key] for _, t in stages]) for key in stages[0][1]} if stages else {}
+    tax = median([one.http.p50_ms - one.raw.p50_ms for one in rounds])
+    per_request = median([latency - t["inference_ms"] for latency, t in stages])
+    in_server = timing.get("inference_ms", float("nan"))
+    raw_p50 = median([one.raw.p50_ms for one in rounds])
+    http_latency = median([latency for latency, _ in stages])
+    raw_cpu = median([one.raw.cpu_ms_per_request or float("nan") for one in rounds])
+    http_cpu = median([one.http.cpu_ms_per_request or float("nan") for one in rounds])
+    best = max([raw4, *(one.raw for one in rounds)], key=lambda report: report.throughput_rps)
+    ratio = http4.throughput_rps / best.throughput_rps if best.throughput_rps else float("nan")
+    raw_rounds = ", ".join(f"{one.raw.p50_ms:.1f}" for one in rounds)
+    http_rounds = ", ".join(f"{one.http.p50_ms:.1f}" for one in rounds)
+    rows = [
+        ("| | raw engine | `/predict` over HTTP | tax or ratio |", "|---|---:|---:|---:|"),
+        (f"| concurrency 1, p50 ms ({len(rounds)} interleaved rounds) | {raw_rounds} | {http_rounds} | "
+         f"**{tax:+.1f} ms** (median of the rounds; target <= +5) |",),
+        (f"| concurrency 4, throughput | {best.throughput_rps:.2f} req/s ({best.name}) | "
+         f"{http4.throughput_rps:.2f} req/s | **{ratio:.1%}** (target >= 90 %) |",),
+        (f"| per request at c=1: latency minus its engine call, p50 | | {http_latency:.1f} - "
+         f"{in_server:.1f} ms | {per_request:+.1f} ms |",),
+        (f"| engine call at c=1, p50 (raw / inside the server) | {raw_p50:.1f} ms | {in_server:.1f} ms | "
+         f"{in_server - raw_p50:+.1f} ms |",),
+        (f"| CPU per request at c=1, all threads | {raw_cpu:.1f} ms | {http_cpu:.1f} ms | "
+         f"{http_cpu - raw_cpu:+.1f} ms |",),
+    ]  # fmt: skip
+    if timing:
+        keys = ("decode_ms", "preprocess_ms", "queue_ms", "postprocess_ms")
+        inside = " + ".join(f"{key.removesuffix('_ms')} {timing[key]:.2f}" for key in keys)
+        outside = http_latency - timing["total_ms"]
+        rows.append((f"| server stages at c=1, medians ms | | {inside} | HTTP, framework and hand-offs "
+                     f"{outside:.2f} |",))  # fmt: skip
+    rows.append((f"| server resident memory | | {rss[0]:.0f} MiB after warm-up, {rss[1]:.0f} MiB after the "
+                 "load | |",))  # fmt: skip
+    for row in rows:
+        print("\n".join(row))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--model", type=Path)
-    parser.add_argument("--height", type=int, default=512)
-    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--model", type=Path, help="the engine to serve (default: a random-init export)")
+    parser.add_argument("--height", type=int, default=512, help="random-init engine input height")
+    parser.add_argument("--width", type=int, default=640, help="random-init engine input width")
     parser.add_argument("--duration", type=float, default=15.0, help="seconds per measurement")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved c=1 HTTP/raw pairs")
     parser.add_argument(
-        "--serve-args", default="", help="extra `tinypose serve` flags, e.g. '--batch-max-size 4'"
+        "--serve-args", default="", help="extra `tinypose serve` flags, e.g. '--batch-max-size 1'"
     )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -108,28 +184,23 @@ def main() -> int:
         process, url = start_server(model, args.serve_args.split())
         try:
             rss = resident_mib(process.pid)
-            pairs = interleaved_c1(url, model, image, max(args.rounds, 1), args.duration)
-            http4 = run_http(url, image, INTRINSICS, "concurrency", 4, 0, args.duration, None)
+            rounds = interleaved_c1(url, process.pid, model, image, max(args.rounds, 1), args.duration)
+            http4, _ = measure_http(url, process.pid, image, 4, args.duration)
             raw4 = run_raw_engine(model, image, INTRINSICS, 4, args.duration, None)
             rss_after = resident_mib(process.pid)
         finally:
             process.terminate()
             process.wait(timeout=30)
-    for http1, raw1 in pairs:
-        print_report(raw1)
-        print_report(http1)
+    for one in rounds:
+        print_report(one.raw)
+        print_report(one.http)
     for report in (raw4, http4):
         print_report(report)
-    differences = [http.p50_ms - raw.p50_ms for http, raw in pairs]
-    best_raw = max(raw4.throughput_rps, *(raw.throughput_rps for _, raw in pairs))
     engine = f"{model.name}" if args.model else f"random-init {args.height}x{args.width}"
-    print(f"JPEG {len(image)} bytes 640x480, engine {engine}")
-    rounds = ", ".join(f"{raw.p50_ms:.1f} -> {http.p50_ms:.1f}" for http, raw in pairs)
-    print(f"c=1 p50 overhead: {statistics.median(differences):+.2f} ms, median of {len(pairs)} interleaved "
-          f"rounds (raw -> /predict p50 ms: {rounds}; target <= +5 ms)")  # fmt: skip
-    print(f"c=4 throughput: {http4.throughput_rps / best_raw:.1%} of the raw engine's best "
-          f"({best_raw:.2f} req/s; target >= 90 %)")  # fmt: skip
-    print(f"server RSS after warm-up: {rss:.0f} MiB, after the load: {rss_after:.0f} MiB")
+    load = os.getloadavg()[0]
+    print(f"\nengine {engine}, JPEG {len(image)} bytes 640x480, serve flags {args.serve_args or 'none'}, "
+          f"load average {load:.1f} on {os.cpu_count()} CPUs\n")  # fmt: skip
+    print_table(rounds, raw4, http4, (rss, rss_after))
     return 0
 
 

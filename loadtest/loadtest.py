@@ -45,6 +45,8 @@ class Report:
     p99_ms: float
     mean_ms: float
     errors_by_status: dict[str, int] = field(default_factory=dict)
+    # CPU time of the measured process (all its threads) per answered request, where it was measured.
+    cpu_ms_per_request: float | None = None
 
 
 def summarise(
@@ -100,6 +102,7 @@ class _Connection:
         self.timeout_s = timeout_s
         self.conn: http.client.HTTPConnection | None = None
         self.retry_after_s: float | None = None  # the last response's Retry-After, in seconds
+        self.body = b""  # the last response's body
 
     def post(self, path: str, body: bytes, headers: dict[str, str]) -> int:
         if self.conn is None:
@@ -107,7 +110,7 @@ class _Connection:
         try:
             self.conn.request("POST", path, body=body, headers=headers)
             response = self.conn.getresponse()
-            response.read()
+            self.body = response.read()
             retry_after = response.getheader("Retry-After")
             self.retry_after_s = float(retry_after) if retry_after and retry_after.isdigit() else None
             return response.status
@@ -133,6 +136,7 @@ def run_http(
     api_key: str | None = None,
     max_in_flight: int = 64,
     honour_retry_after: bool = False,
+    stage_timings: list[tuple[float, dict]] | None = None,
 ) -> Report:
     """POST the frame to /predict in closed-loop (`concurrency`) or open-loop (`rate`) mode.
 
@@ -140,7 +144,8 @@ def run_http(
     hidden by the generator waiting for it (coordinated omission); at most `max_in_flight` requests are
     outstanding, and a start that finds them all busy waits, still timed from its schedule.
     With `honour_retry_after`, a worker that gets a 503 with Retry-After waits that long (within the
-    duration) before its next request, as a well-behaved client does.
+    duration) before its next request, as a well-behaved client does. `stage_timings`, when given, receives
+    (client latency in ms, the response's `timings`) for every answered request.
     """
     check_local(url)
     body, content_type = encode_predict_body(image, intrinsics)
@@ -161,6 +166,9 @@ def run_http(
         with lock:
             if status == 200:
                 latencies.append(finished - scheduled)
+                if stage_timings is not None:
+                    timings = json.loads(connection.body)["timings"]
+                    stage_timings.append(((finished - scheduled) * 1e3, timings))
             else:
                 errors[status] += 1
         if honour_retry_after and status == 503 and connection.retry_after_s:
@@ -226,6 +234,7 @@ def run_raw_engine(
     latencies: list[float] = []
     lock = threading.Lock()
     budget = max_requests if max_requests is not None else 10**12
+    cpu_started = time.process_time()
     started = time.perf_counter()
     deadline = started + duration_s
 
@@ -244,7 +253,10 @@ def run_raw_engine(
         thread.start()
     for thread in pool:
         thread.join()
-    return summarise(f"raw engine x{threads}", latencies, time.perf_counter() - started)
+    report = summarise(f"raw engine x{threads}", latencies, time.perf_counter() - started)
+    if latencies:
+        report.cpu_ms_per_request = (time.process_time() - cpu_started) * 1e3 / len(latencies)
+    return report
 
 
 def print_report(report: Report) -> None:

@@ -36,8 +36,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if settings.model_path is None:
             raise ConfigError("no model: set TINYPOSE_MODEL_PATH or pass --model")
         state.engine = load_engine(
-            settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin
-        )
+            settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin,
+            settings.intra_op_spin_between_calls,
+        )  # fmt: skip
     state.metrics.model_load_seconds.set(state.engine.load_seconds)
     warmup_seconds = state.engine.warm_up(settings.warmup_runs, settings.batch_max_size)
     state.metrics.model_warmup_seconds.set(warmup_seconds)

@@ -144,8 +144,7 @@ class InferenceScheduler:
             if not batch:
                 continue
             self._set_waiting(-len(batch))
-            images = np.concatenate([item.images for item in batch])
-            intrinsics = np.concatenate([item.intrinsics for item in batch])
+            images, intrinsics = _stack(batch)
             started = time.perf_counter()
             try:
                 async with self._slots:
@@ -168,3 +167,12 @@ class InferenceScheduler:
                             len(batch),
                         )
                     )
+
+
+def _stack(batch: list[_Pending]) -> tuple[np.ndarray, np.ndarray]:
+    """The batch's engine inputs; a batch of one passes its arrays as they are (a 640x640 frame is 4.9 MB,
+    a millisecond to copy)."""
+    if len(batch) == 1:
+        return batch[0].images, batch[0].intrinsics
+    images = np.concatenate([item.images for item in batch])
+    return images, np.concatenate([item.intrinsics for item in batch])

@@ -27,6 +27,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="idle onnxruntime threads busy-wait (default on; --no-intra-op-spin frees the cores for HTTP)",
     )
+    serve.add_argument(
+        "--intra-op-spin-between-calls",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep onnxruntime's threads spinning after an engine call returns (default off: they stop, "
+        "and the HTTP work between calls gets the cores)",
+    )
     serve.add_argument("--api-key", help="require this X-API-Key (prefer $TINYPOSE_API_KEY)")
     serve.add_argument("--max-body-bytes", type=int)
     serve.add_argument("--max-pixels", type=int)
@@ -86,6 +93,7 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         providers=args.providers,
         intra_op_threads=args.intra_op_threads,
         intra_op_spin=args.intra_op_spin,
+        intra_op_spin_between_calls=args.intra_op_spin_between_calls,
         api_key=args.api_key,
         max_body_bytes=args.max_body_bytes,
         max_pixels=args.max_pixels,
@@ -112,8 +120,9 @@ def run_serve(args: argparse.Namespace) -> int:
     if settings.model_path is None:
         raise ConfigError("--model: no model given (or set TINYPOSE_MODEL_PATH)")
     engine = load_engine(
-        settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin
-    )
+        settings.model_path, settings.providers, settings.intra_op_threads, settings.intra_op_spin,
+        settings.intra_op_spin_between_calls,
+    )  # fmt: skip
     print(
         f"tinypose serve: {engine.metadata.model_name} {engine.metadata.model_version} "
         f"on {engine.providers}, http://{settings.host}:{settings.port}",

@@ -40,7 +40,12 @@ class Engine:
     """An onnxruntime session and the engine's metadata; `run` is thread-safe and releases the GIL."""
 
     def __init__(
-        self, path: Path | str, providers: list[str], intra_op_threads: int = 0, spin: bool = True
+        self,
+        path: Path | str,
+        providers: list[str],
+        intra_op_threads: int = 0,
+        spin: bool = True,
+        spin_between_calls: bool = True,
     ) -> None:
         import onnxruntime as ort
 
@@ -54,6 +59,9 @@ class Engine:
         # Spinning keeps idle intra-op threads busy-waiting for the next operator: the fastest choice when the
         # engine owns the cores, but on a small CPU it takes them from the HTTP work between engine calls.
         options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+        # After a call returns, spinning threads would keep burning the cores while the server decodes the
+        # next frame and writes the answer; stopping them there keeps the fast hand-offs inside a call.
+        options.add_session_config_entry("session.force_spinning_stop", "0" if spin_between_calls else "1")
         try:
             self.session = ort.InferenceSession(str(self.path), sess_options=options, providers=providers)
         except Exception as err:  # onnxruntime raises several private exception types for a bad file
@@ -105,12 +113,19 @@ class Engine:
 
 
 def load_engine(
-    path: Path | str, providers: list[str], intra_op_threads: int = 0, spin: bool = True
+    path: Path | str,
+    providers: list[str],
+    intra_op_threads: int = 0,
+    spin: bool = True,
+    spin_between_calls: bool = True,
 ) -> Engine:
-    """Open an engine with the available subset of `providers` (see settings.resolve_providers)."""
+    """Open an engine with the available subset of `providers` (see settings.resolve_providers).
+
+    The defaults are onnxruntime's own (the fastest for back-to-back calls, what the raw-engine benchmarks
+    measure); the service passes its settings, which stop the spinning between calls."""
     import onnxruntime as ort
 
     from service.settings import resolve_providers
 
     available = ort.get_available_providers()
-    return Engine(path, resolve_providers(providers, available), intra_op_threads, spin)
+    return Engine(path, resolve_providers(providers, available), intra_op_threads, spin, spin_between_calls)

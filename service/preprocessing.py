@@ -7,9 +7,11 @@ claims 100000 x 100000 pixels (a decompression bomb) costs a few microseconds, n
 
 from __future__ import annotations
 
+import functools
 import struct
 import time
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 
@@ -143,11 +145,12 @@ def _decode_checked(data: bytes, header: ImageHeader, reduction: int) -> np.ndar
         raise RequestError(400, "truncated JPEG (no end-of-image marker)", field="image")
     if reduction not in _REDUCED_FLAGS or (reduction > 1 and header.format != "jpeg"):
         raise ValueError(f"reduction {reduction} is not one of 1, 2, 4, 8 (2-8 for JPEG only)")
-    bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), getattr(cv2, _REDUCED_FLAGS[reduction]))
+    flags, is_rgb = _decode_flags(cv2, reduction)
+    decoded = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     expected_hw = (header.height // reduction, header.width // reduction)
-    if bgr is None or bgr.ndim != 3 or bgr.shape[:2] != expected_hw:
+    if decoded is None or decoded.ndim != 3 or decoded.shape[:2] != expected_hw:
         raise RequestError(400, f"corrupt or truncated {header.format} image", field="image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return decoded if is_rgb else cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
 
 
 _REDUCED_FLAGS = {
@@ -156,6 +159,19 @@ _REDUCED_FLAGS = {
     4: "IMREAD_REDUCED_COLOR_4",
     8: "IMREAD_REDUCED_COLOR_8",
 }
+
+
+def _decode_flags(cv2: ModuleType, reduction: int) -> tuple[int, bool]:
+    """imdecode flags for 1/reduction of the size, and whether they give RGB directly.
+
+    Where OpenCV has IMREAD_COLOR_RGB the decoder writes RGB itself (the same pixels as BGR and a channel
+    swap, without the swap's pass over the image); older versions decode BGR.
+    """
+    reduced_color = getattr(cv2, _REDUCED_FLAGS[reduction])
+    rgb = getattr(cv2, "IMREAD_COLOR_RGB", None)
+    if rgb is None:
+        return reduced_color, False
+    return (reduced_color & ~cv2.IMREAD_COLOR) | rgb, True
 
 
 def jpeg_reduction(header: ImageHeader, input_hw: tuple[int, int]) -> int:
@@ -218,11 +234,56 @@ def prepare_frame(
     """
     pre_scale = camera.scale_translate(1.0 / reduction, 1.0 / reduction)
     K_decoded = camera.transform_intrinsics(camera.as_intrinsics(K), pre_scale)
-    boxed = camera.letterbox(image_rgb, K_decoded, input_hw)
+    boxed = letterbox_frame(image_rgb, K_decoded, input_hw)
     if reduction != 1:
         boxed = camera.Letterboxed(boxed.image, boxed.intrinsics, boxed.transform @ pre_scale)
-    tensor = to_network_tensor(boxed.image, mean, std)[None]
+    tensor = np.empty((1, 3, *boxed.image.shape[:2]), dtype=np.float32)
+    normalise_into(boxed.image, mean, std, tensor[0])
     return PreparedFrame(tensor, boxed.intrinsics.astype(np.float32)[None], boxed)
+
+
+def letterbox_frame(image_rgb: np.ndarray, K: np.ndarray, input_hw: tuple[int, int]) -> camera.Letterboxed:
+    """`camera.letterbox`, with its pixels; a frame that fits at scale 1 (640x480 into 640x640 or 512x640)
+    is copied into the padded canvas instead of resampled, since a whole-pixel shift moves no value."""
+    import cv2
+
+    A, content_hw = camera.letterbox_transform(image_rgb.shape[:2], input_hw)
+    if content_hw != image_rgb.shape[:2]:
+        return camera.letterbox(image_rgb, K, input_hw)
+    top, left = int(A[1, 2]), int(A[0, 2])
+    bottom, right = input_hw[0] - content_hw[0] - top, input_hw[1] - content_hw[1] - left
+    pad = tuple(int(value) for value in camera.LETTERBOX_PAD_RGB)
+    image = cv2.copyMakeBorder(image_rgb, top, bottom, left, right, cv2.BORDER_CONSTANT, value=pad)
+    return camera.Letterboxed(image, camera.transform_intrinsics(camera.as_intrinsics(K), A), A)
+
+
+@functools.lru_cache(maxsize=8)
+def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]) -> np.ndarray:
+    """(3, 256) float32: what `to_network_tensor` makes of each grey level in each channel."""
+    levels = np.repeat(np.arange(256, dtype=np.uint8)[None, :, None], 3, axis=2)
+    table = np.ascontiguousarray(to_network_tensor(levels, mean, std)[:, 0, :])
+    table.flags.writeable = False
+    return table
+
+
+def normalise_into(
+    image_rgb: np.ndarray, mean: tuple[float, ...], std: tuple[float, ...], out: np.ndarray
+) -> None:
+    """`to_network_tensor(image_rgb, mean, std)` written into `out` (3, H, W) float32, bit for bit.
+
+    The normalisation is a function of each uint8 value and channel, so a 256-entry table built by
+    `to_network_tensor` itself and OpenCV's table look-up give its exact values, in a third less time.
+    """
+    import cv2
+
+    table = _normalisation_table(tuple(float(v) for v in mean), tuple(float(v) for v in std))
+    if out.shape != (3, *image_rgb.shape[:2]) or out.dtype != np.float32:
+        height, width = image_rgb.shape[:2]
+        raise ValueError(f"out must be float32 (3, {height}, {width}), got {out.dtype} {out.shape}")
+    for channel, plane in enumerate(cv2.split(image_rgb)):
+        written = cv2.LUT(plane, table[channel], dst=out[channel])
+        if written.ctypes.data != out[channel].ctypes.data:  # OpenCV chose a buffer of its own
+            out[channel] = written
 
 
 @dataclass(frozen=True)

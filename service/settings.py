@@ -35,6 +35,12 @@ class ServiceSettings(BaseSettings):
     intra_op_spin: bool = Field(
         True, description="Let idle onnxruntime threads busy-wait between operators (off: yield the cores)."
     )
+    intra_op_spin_between_calls: bool = Field(
+        False,
+        description="Keep onnxruntime's threads spinning after an engine call returns (its own default). "
+        "Off, they stop at once and leave the cores to the HTTP work, decoding and answering, between calls; "
+        "spinning inside a call still follows intra_op_spin.",
+    )
     api_key: SecretStr | None = Field(None, description="When set, clients must send it as X-API-Key.")
     max_body_bytes: int = Field(10 * 1024 * 1024, gt=0, description="Largest accepted request body.")
     max_pixels: int = Field(40_000_000, gt=0, description="Largest accepted image (width x height).")

@@ -15,8 +15,16 @@ import numpy as np
 import pytest
 
 from model import camera
+from model.image_tensor import to_network_tensor
 from service.inputs import parse_intrinsics
-from service.preprocessing import ImageHeader, decode_image, jpeg_reduction, prepare_frame, read_image_header
+from service.preprocessing import (
+    ImageHeader,
+    decode_image,
+    jpeg_reduction,
+    normalise_into,
+    prepare_frame,
+    read_image_header,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "examples" / "sample_frame.jpg"
@@ -101,3 +109,64 @@ def _fx_fy_cx_cy(path: Path) -> tuple[float, float, float, float]:
 
 def test_header_of_the_sample_frame() -> None:
     assert read_image_header(SAMPLE.read_bytes()) == ImageHeader("jpeg", 640, 480)
+
+
+# The service's own letterbox and normalisation give the training functions' values bit for bit.
+
+
+@pytest.mark.parametrize(
+    ("image_hw", "input_hw"),
+    [
+        ((480, 640), (640, 640)),  # fits at scale 1: the padded copy
+        ((480, 640), (512, 640)),
+        ((240, 320), (256, 320)),  # a reduced 640x480 decode into the bundled engine
+        ((481, 641), (640, 640)),  # upscale: resampled
+        ((960, 1280), (512, 640)),  # downscale: area resize and pad
+        ((300, 200), (256, 320)),  # portrait into landscape
+    ],
+)
+def test_prepare_frame_equals_letterbox_and_to_network_tensor(image_hw, input_hw) -> None:
+    rng = np.random.default_rng(7)
+    image = rng.integers(0, 256, (*image_hw, 3), dtype=np.uint8)
+    K = np.array([[500.0, 0.0, image_hw[1] / 2], [0.0, 480.0, image_hw[0] / 2], [0.0, 0.0, 1.0]])
+    reference = camera.letterbox(image, K, input_hw)
+    expected = to_network_tensor(reference.image, MEAN, STD)[None]
+    frame = prepare_frame(image, K, input_hw, MEAN, STD)
+    np.testing.assert_array_equal(frame.letterboxed.image, reference.image)
+    np.testing.assert_array_equal(frame.letterboxed.transform, reference.transform)
+    np.testing.assert_array_equal(frame.intrinsics[0], reference.intrinsics.astype(np.float32))
+    assert frame.tensor.shape == (1, 3, *input_hw) and frame.tensor.flags.c_contiguous
+    np.testing.assert_array_equal(frame.tensor.view(np.uint32), expected.view(np.uint32))  # bit for bit
+
+
+def test_normalise_into_checks_its_output() -> None:
+    image = np.zeros((4, 6, 3), np.uint8)
+    with pytest.raises(ValueError, match="float32"):
+        normalise_into(image, MEAN, STD, np.empty((3, 4, 5), np.float32))
+    with pytest.raises(ValueError, match="float32"):
+        normalise_into(image, MEAN, STD, np.empty((3, 4, 6), np.float64))
+
+
+def _encoded(image: np.ndarray, extension: str) -> bytes:
+    return cv2.imencode(extension, image)[1].tobytes()
+
+
+@pytest.mark.parametrize(
+    ("extension", "channels"),
+    [(".jpg", 1), (".jpg", 3), (".png", 1), (".png", 3), (".png", 4), (".bmp", 1), (".bmp", 3), (".webp", 3),
+     (".webp", 4)],
+)  # fmt: skip
+def test_decode_gives_the_pixels_of_a_bgr_decode(extension: str, channels: int) -> None:
+    rng = np.random.default_rng(3)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (48, 64, channels), dtype=np.uint8), (0, 0), 2)
+    data = _encoded(image.reshape(48, 64, channels), extension)
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    np.testing.assert_array_equal(decode_image(data, 10**6), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+
+
+@pytest.mark.parametrize("reduction", [2, 4, 8])
+def test_reduced_decode_gives_the_pixels_of_a_reduced_bgr_decode(reduction: int) -> None:
+    data = SAMPLE.read_bytes()
+    flag = getattr(cv2, f"IMREAD_REDUCED_COLOR_{reduction}")
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    np.testing.assert_array_equal(decode_image(data, 10**8, reduction), cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
