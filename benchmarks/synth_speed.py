@@ -15,23 +15,28 @@ import argparse
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from training.synthesis.config import preset  # noqa: E402
+from training.synthesis.config import SynthConfig, preset  # noqa: E402
 from training.synthesis.generate import generate  # noqa: E402
 
 
-def bundled_config(models_dir: str | None):
+def bundled_config(models_dir: str | None, images: int = 100, workers: int = 1) -> SynthConfig:
     """The synthesis settings of the bundled model's data (configs/synth-ycbv.yaml)."""
     config = preset("default")
-    config.objects = "ycbv:2,4,5,12,14,15"
-    config.models_dir = models_dir
-    config.scene.min_objects, config.scene.max_objects = 3, 5
-    return config
+    return replace(
+        config,
+        objects="ycbv:2,4,5,12,14,15",
+        models_dir=models_dir,
+        images_per_scene=images,
+        workers=workers,
+        scene=replace(config.scene, min_objects=3, max_objects=5),
+    )
 
 
 def render_only(images: int, models_dir: str | None) -> float:
@@ -55,9 +60,7 @@ def render_only(images: int, models_dir: str | None) -> float:
 
 
 def full(images: int, workers: int, models_dir: str | None) -> dict:
-    config = bundled_config(models_dir)
-    config.images_per_scene = images
-    config.workers = workers
+    config = bundled_config(models_dir, images, workers)
     with tempfile.TemporaryDirectory() as tmp:
         return generate(config, tmp, progress=False)
 

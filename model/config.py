@@ -6,12 +6,13 @@ network is built from it alone. `tiny` is the default; `small` is LW-DETR's next
 
 from __future__ import annotations
 
-import dataclasses
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from model.errors import ConfigError
+from model.typed_config import deep_merge, from_mapping, to_mapping
 
 YCBV_CLASS_NAMES: tuple[str, ...] = (
     "002_master_chef_can", "003_cracker_box", "004_sugar_box", "005_tomato_soup_can",
@@ -106,59 +107,24 @@ class ModelConfig:
             raise ConfigError("group_detr and num_queries must be >= 1")
 
     def replace(self, **changes: Any) -> ModelConfig:
-        """A copy with some fields changed (nested configs may be given as dicts)."""
-        data = self.to_dict()
-        for key, value in changes.items():
-            if isinstance(value, dict) and isinstance(data.get(key), dict):
-                data[key] = {**data[key], **value}
-            else:
-                data[key] = value
-        return ModelConfig.from_dict(data)
+        """A copy with some fields changed (a nested config may be given as a mapping of its changes)."""
+        return ModelConfig.from_dict(deep_merge(self.to_dict(), changes))
 
     def to_dict(self) -> dict[str, Any]:
-        return _to_jsonable(dataclasses.asdict(self))
+        return to_mapping(self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
-        """Build from a dict, rejecting unknown keys so typos do not pass silently."""
-        return _from_dict(cls, data)
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """Build from a mapping (a checkpoint's `config`, the ONNX metadata's `tinypose.config`), rejecting
+        unknown keys so typos do not pass silently."""
+        return from_mapping(cls, data)
 
     @classmethod
     def from_json(cls, text: str) -> ModelConfig:
         return cls.from_dict(json.loads(text))
-
-
-def _to_jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_to_jsonable(v) for v in value]
-    return value
-
-
-def _from_dict(cls: type, data: dict[str, Any]) -> Any:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{cls.__name__} expects a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ConfigError(f"unknown {cls.__name__} keys: {', '.join(unknown)}")
-    kwargs: dict[str, Any] = {}
-    nested = {"encoder": EncoderConfig, "decoder": DecoderConfig, "pose": PoseHeadConfig}
-    for key, value in data.items():
-        if key in nested and cls is ModelConfig:
-            kwargs[key] = value if isinstance(value, nested[key]) else _from_dict(nested[key], value)
-        elif isinstance(value, list):
-            kwargs[key] = tuple(value)
-        else:
-            kwargs[key] = value
-    try:
-        return cls(**kwargs)
-    except TypeError as err:
-        raise ConfigError(str(err)) from err
 
 
 def tiny(**changes: Any) -> ModelConfig:

@@ -7,6 +7,7 @@ they carry; then written as a BOP dataset and read again.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -107,11 +108,9 @@ def test_procedural_appearance_replaces_a_texture_when_asked(tmp_path: Path) -> 
     from training.synthesis.generate import load_objects
 
     write_textured_cube(tmp_path / "models" / "cube")
-    config = preset("ci")
-    config.models_dir = str(tmp_path / "models")
+    config = replace(preset("ci"), models_dir=str(tmp_path / "models"))
     assert load_objects(config).objects[0].appearance == "texture"
-    config.appearance = "procedural"
-    (painted,) = load_objects(config).objects
+    (painted,) = load_objects(replace(config, appearance="procedural")).objects
     assert painted.texture is None and painted.appearance == "vertex"
     assert len(np.unique(painted.colors, axis=0)) > 3  # a pattern, not one colour
 

@@ -1,8 +1,10 @@
-"""Scoring the service's answers as a user sees them: precision, recall, the per-instance report, and the
-choice of the threshold to serve."""
+"""Scoring the service's answers as a user sees them: precision, recall, the per-instance report, the
+choice of the threshold to serve, and the duplicate suppression applied after serving."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -14,10 +16,15 @@ from training.evaluation.served import (
     ThresholdPoint,
     box_iou,
     choose_threshold,
+    load_served_engine,
     score_answers,
+    serve_records,
     threshold_sweep,
+    without_duplicates,
     xywh_to_xyxy,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _instance(obj_id: int, box: tuple[int, int, int, int], z: float = 1.0):
@@ -26,8 +33,11 @@ def _instance(obj_id: int, box: tuple[int, int, int, int], z: float = 1.0):
     )
 
 
-def _detection(obj_id: int, score: float, box: tuple[float, float, float, float], z: float = 1.0):
-    return ServedDetection(obj_id, score, np.array(box, float), np.eye(3), np.array([0.0, 0.0, z]))
+def _detection(
+    obj_id: int, score: float, box: tuple[float, float, float, float], z: float = 1.0, x: float = 0.0
+):
+    """A detection of object `obj_id` (class obj_id - 1, as the engines of these tests know objects 1, 2)."""
+    return ServedDetection(obj_id - 1, obj_id, score, np.array(box, float), np.eye(3), np.array([x, 0.0, z]))
 
 
 MODELS = {
@@ -83,3 +93,41 @@ def test_the_threshold_to_serve() -> None:
     served = ServedAnswers([[_detection(1, 0.9, (10, 10, 50, 50))], []], (1, 2), 0.5)
     points = threshold_sweep(RECORDS, MODELS, served, thresholds=(0.5, 0.95))
     assert [(p.precision, p.recall) for p in points] == [(1.0, pytest.approx(1 / 3)), (1.0, 0.0)]
+
+
+def test_duplicates_are_suppressed_after_serving_by_the_service_rule() -> None:
+    answer = [
+        _detection(1, 0.9, (10, 10, 50, 50)),
+        _detection(1, 0.8, (12, 10, 52, 50), x=0.5),  # box IoU 0.9 with the first: a duplicate
+        _detection(1, 0.7, (100, 100, 140, 140), x=0.01),  # its centre 1 cm from the first's: a duplicate
+        _detection(2, 0.6, (10, 10, 50, 50)),  # another class at the same place stays
+        _detection(1, 0.5, (200, 200, 240, 240), x=0.5),  # elsewhere, stays
+    ]
+    served = ServedAnswers([answer, []], obj_ids=(1, 2), default_threshold=0.5, diameters_m=(0.1, 0.1))
+    kept = without_duplicates(served)
+    assert [d.score for d in kept.answers[0]] == [0.9, 0.6, 0.5] and kept.answers[1] == []
+    no_diameters = without_duplicates(ServedAnswers([answer], (1, 2), 0.5))  # the box rule alone
+    assert [d.score for d in no_diameters.answers[0]] == [0.9, 0.7, 0.6, 0.5]
+
+
+def test_suppressing_after_serving_gives_the_served_answer_exactly() -> None:
+    """One engine pass serves both figures of the evaluation: the bundled engine on the sample frame (and on
+    it under another camera) served without suppression, then suppressed, equals the served default."""
+    pytest.importorskip("onnxruntime")
+    K = np.asarray(json.loads((ROOT / "examples" / "sample_frame.json").read_text())["K"])
+    image = ROOT / "examples" / "sample_frame.jpg"
+    records = [
+        SimpleNamespace(rgb_path=image, K=K),
+        SimpleNamespace(rgb_path=image, K=K * [[1.3], [1.3], [1]]),
+    ]
+    local = load_served_engine(ROOT / "model" / "weights" / "tinydetr_pose_synth_ycbv.onnx")
+    raw = serve_records(local, records, suppress_duplicates=False)
+    served = serve_records(local, records)
+    after = without_duplicates(raw)
+    for unsuppressed, expected, got in zip(raw.answers, served.answers, after.answers, strict=True):
+        assert len(unsuppressed) > len(expected) > 0  # there were duplicates to drop
+        assert len(got) == len(expected)
+        for a, b in zip(got, expected, strict=True):
+            assert (a.class_id, a.obj_id, a.score) == (b.class_id, b.obj_id, b.score)
+            for name in ("box_xyxy", "R", "t_m"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,12 +28,7 @@ YCB_SUBSET = "ycbv:1,2,13,16,21"
 
 
 def _config(objects: str = YCB_SUBSET, seed: int = 3, images: int = 4, workers: int = 1):
-    config = preset("ci")
-    config.objects = objects
-    config.seed = seed
-    config.images_per_scene = images
-    config.workers = workers
-    return config
+    return replace(preset("ci"), objects=objects, seed=seed, images_per_scene=images, workers=workers)
 
 
 @pytest.fixture(scope="module")
@@ -207,8 +203,9 @@ def test_user_meshes_units_and_depth_on_surface(tmp_path: Path) -> None:
     assert [m.name for m in models] == ["crate", "tin"] and [m.obj_id for m in models] == [1, 2]
     assert np.ptp(models[0].vertices, axis=0) == pytest.approx([120, 80, 50], abs=1e-4)
     config = _config(objects=str(folder), images=3)
-    config.scene.min_objects = config.scene.max_objects = 2
-    config.scene.occluder_probability = 0.0
+    config = replace(
+        config, scene=replace(config.scene, min_objects=2, max_objects=2, occluder_probability=0.0)
+    )
     root = tmp_path / "out"
     generate(config, root, progress=False)
     info = _load_json(root / "models" / "models_info.json")
@@ -355,3 +352,107 @@ def test_cli_registers_synth() -> None:
     assert config.objects == "ycbv:1,2" and config.scenes == 2 and config.camera.width == 128
     with pytest.raises(ConfigError, match="camera"):
         config_from_args(parser.parse_args(["synth", "--out", "x", "--camera", "1,2,3"]))
+
+
+def test_closed_outward_surfaces_are_recognised() -> None:
+    from training.mesh_geometry import is_closed_outward
+
+    box = trimesh.creation.box((100.0, 80.0, 60.0))
+    v, f = np.asarray(box.vertices), np.asarray(box.faces)
+    assert is_closed_outward(v, f)
+    assert not is_closed_outward(v, f[:, ::-1])  # wound inwards
+    assert not is_closed_outward(v, f[1:])  # a hole
+    flipped = f.copy()
+    flipped[0] = flipped[0, ::-1]
+    assert not is_closed_outward(v, flipped)  # one face wound the other way
+    # Scans split vertices along texture seams, carry collapsed faces and two-sided fins: still closed.
+    seams = np.vstack([v, v])
+    split = f.copy()
+    split[::2] += len(v)
+    extra = np.array([[0, 0, 3], [1, 2, 5], [2, 1, 5]])
+    assert is_closed_outward(seams, np.vstack([split, extra]))
+
+
+def test_skipping_back_faces_leaves_the_image_unchanged() -> None:
+    from model.rotations import random_rotation
+    from training.synthesis.renderer import Renderer
+
+    box = trimesh.creation.box((100.0, 80.0, 60.0))
+    torus = trimesh.creation.torus(major_radius=60.0, minor_radius=20.0)
+    renderer = Renderer(96, 72)
+    for key, mesh in ((1, box), (2, torus)):
+        renderer.add_mesh(key, mesh.vertices, mesh.faces)  # closed: back faces skipped
+        renderer.add_mesh(key + 10, mesh.vertices, mesh.faces, cull_back_faces=False)
+    renderer.add_mesh(3, box.vertices, box.faces[:, ::-1])  # wound inwards: every face drawn
+    assert renderer.culls_back_faces(1) and renderer.culls_back_faces(2)
+    assert not renderer.culls_back_faces(11) and not renderer.culls_back_faces(3)
+    K = np.array([[120.0, 0, 48], [0, 120.0, 36], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        poses = [
+            (random_rotation(rng), np.array([*rng.uniform(-40, 40, 2), rng.uniform(350, 600)])) for _ in "ab"
+        ]
+        culled = renderer.render([(1, *poses[0]), (2, *poses[1])], K)
+        full = renderer.render([(11, *poses[0]), (12, *poses[1])], K)
+        np.testing.assert_array_equal(culled.rgb, full.rgb)
+        np.testing.assert_array_equal(culled.depth, full.depth)
+        np.testing.assert_array_equal(culled.instance, full.instance)
+        for a, b in zip(
+            renderer.silhouettes([(1, *poses[0]), (2, *poses[1])], K),
+            renderer.silhouettes([(11, *poses[0]), (12, *poses[1])], K),
+            strict=True,
+        ):
+            np.testing.assert_array_equal(a.mask, b.mask)
+            assert (a.px_count_all, a.bbox_obj) == (b.px_count_all, b.bbox_obj)
+        inward = renderer.render([(3, *poses[0])], K)  # inside faces shaded, outline the same
+        np.testing.assert_array_equal(inward.instance > 0, renderer.render([(11, *poses[0])], K).instance > 0)
+
+
+def test_fast_png_settings_are_lossless() -> None:
+    from training.synthesis import writer
+
+    rng = np.random.default_rng(1)
+    mask = np.zeros((48, 64), np.uint8)
+    mask[10:30, 5:40] = 255
+    depth = (rng.uniform(5000, 9000) + np.cumsum(rng.integers(-3, 4, (48, 64)), axis=1)).astype(np.uint16)
+    for kind, image in (("mask", mask), ("depth", depth)):
+        ok, data = cv2.imencode(".png", image, writer.png_params(kind))
+        assert ok
+        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        assert decoded.dtype == image.dtype
+        np.testing.assert_array_equal(decoded, image)
+    with pytest.raises(ValueError, match="kind"):
+        writer.png_params("rgb")
+
+
+def test_sensor_noise_follows_its_formula() -> None:
+    """The sensor's lookup tables give, to the bit, the per-pixel formula: tone curve, then
+    noise_std * sqrt(0.25 + level / 255) times a standard normal draw."""
+    from training.synthesis.sensor import SensorEffects
+
+    effects = SensorEffects(gains=(1.2, 0.9, 1.0), gamma=1.1, noise_std=3.0)
+    image = np.random.default_rng(2).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    out = effects.apply(image, np.random.default_rng(7))
+    levels = np.arange(256, dtype=np.float32) / 255.0
+    toned = np.empty_like(image)
+    for c in range(3):
+        lut = np.clip((levels**2.2 * effects.gains[c]) ** (1.0 / (2.2 * effects.gamma)), 0.0, 1.0)
+        toned[:, :, c] = np.round(lut * 255.0).astype(np.uint8)[image[:, :, c]]
+    signal = toned.astype(np.float32)
+    std = effects.noise_std * np.sqrt(0.25 + signal / 255.0)
+    noisy = signal + np.random.default_rng(7).standard_normal(image.shape, dtype=np.float32) * std
+    np.testing.assert_array_equal(out, np.clip(noisy + 0.5, 0, 255).astype(np.uint8))
+
+
+def test_model_geometry_follows_its_arrays() -> None:
+    """Diameter and closedness are computed once per mesh, and again when the arrays are replaced."""
+    from training.synthesis.objects import ObjectModel
+
+    box = trimesh.creation.box((120.0, 80.0, 50.0))
+    model = ObjectModel(1, "crate", np.asarray(box.vertices), np.asarray(box.faces))
+    assert model.diameter == pytest.approx(math.sqrt(120.0**2 + 80.0**2 + 50.0**2))
+    assert model.closed_outward
+    model.vertices = model.vertices * 2.0
+    assert model.diameter == pytest.approx(2.0 * math.sqrt(120.0**2 + 80.0**2 + 50.0**2))
+    model.faces = model.faces[:, ::-1]
+    assert not model.closed_outward

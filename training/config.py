@@ -7,14 +7,13 @@ YAML and then converted to the field's type. The `model` section is a `ModelConf
 (default `tiny`) plus any of its fields, nested ones included (`model.encoder.depth=2`). A section with an
 `enabled` switch (`data.augment`, `ema`) may also be given as just `true` or `false`, which sets the switch
 and leaves the rest at its defaults (`data.augment: false`, then `data.augment.geometric.p=0.5` still works).
+The tree becomes the typed config through `model.typed_config`, the converter of every config.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
-import types
-import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ import yaml
 
 from model.config import ModelConfig, preset
 from model.errors import ConfigError
+from model.typed_config import deep_merge, from_mapping, to_mapping
 from training.augment import AugmentConfig
 from training.losses import LossConfig
 from training.matcher import MatcherConfig
@@ -126,9 +126,7 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be >= 1")
 
     def to_dict(self) -> dict[str, Any]:
-        data = _plain(dataclasses.asdict(self))
-        data["model"] = self.model.to_dict()
-        return data
+        return to_mapping(self)
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
@@ -216,87 +214,17 @@ def apply_override(data: dict[str, Any], override: str) -> None:
         node[parts[-1]] = text
 
 
-def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    return _build(TrainConfig, data, "")
-
-
-def _build(cls: type, data: Any, prefix: str) -> Any:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a mapping, got {type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - fields)
-    if unknown:
-        raise ConfigError(f"unknown config key(s): {', '.join(prefix + k for k in unknown)}")
-    kwargs = {}
-    for name, value in data.items():
-        kwargs[name] = _convert(hints[name], value, f"{prefix}{name}")
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{prefix or 'config'}: {err}") from err
-
-
-def _convert(kind: Any, value: Any, key: str) -> Any:
-    if kind is ModelConfig:
-        return _model_config(value, key)
-    if dataclasses.is_dataclass(kind):
-        if isinstance(value, bool) and "enabled" in {f.name for f in dataclasses.fields(kind)}:
-            return kind(enabled=value)
-        return _build(kind, value, key + ".")
-    origin = typing.get_origin(kind)
-    if origin is tuple:
-        args = typing.get_args(kind)
-        items = value if isinstance(value, list | tuple) else [value]
-        item_kind = args[0] if len(args) == 2 and args[1] is Ellipsis else None
-        if item_kind is None and len(items) != len(args):
-            raise ConfigError(f"{key}: expected {len(args)} values, got {len(items)}")
-        return tuple(_convert(item_kind or args[i], v, key) for i, v in enumerate(items))
-    if origin in (typing.Union, types.UnionType):
-        return value
-    try:
-        if kind is bool:
-            if not isinstance(value, bool):
-                raise ValueError
-            return value
-        if kind is float:
-            return float(value)
-        if kind is int:
-            if isinstance(value, float) and not value.is_integer():
-                raise ValueError
-            return int(value)
-        if kind is str:
-            return str(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{key}: {value!r} is not a valid {kind.__name__}") from None
-    return value
+def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
+    """The typed config of a YAML tree or of a run's saved `train_config`."""
+    return from_mapping(TrainConfig, data, builders={ModelConfig: _model_config})
 
 
 def _model_config(value: Any, key: str) -> ModelConfig:
+    """The `model` section: a `preset` name (default tiny) and the fields that differ from it."""
     if isinstance(value, ModelConfig):
         return value
-    if not isinstance(value, dict):
-        raise ConfigError(f"{key}: expected a mapping")
-    value = dict(value)
-    base = preset(str(value.pop("preset", "tiny"))).to_dict()
-    try:
-        return ModelConfig.from_dict(_deep_merge(base, value))
-    except ConfigError as err:
-        raise ConfigError(f"{key}: {err}") from err
-
-
-def _deep_merge(base: dict, changes: dict) -> dict:
-    merged = dict(base)
-    for k, v in changes.items():
-        merged[k] = (
-            _deep_merge(merged[k], v) if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
-        )
-    return merged
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{key}: expected a mapping, got {type(value).__name__}")
+    changes = dict(value)
+    base = preset(str(changes.pop("preset", "tiny"))).to_dict()
+    return from_mapping(ModelConfig, deep_merge(base, changes), path=key)

@@ -1,10 +1,11 @@
 """The held-out synthetic test splits of the bundled model, and its pinned accuracy.
 
-The splits are regenerated from seeds that training never used (`tinypose synth`, deterministic), with the
-YCB textured scans as models (`--models DIR`: one folder per object, e.g. `025_mug/textured.obj`), so CI can
-score the shipped ONNX engine on exactly the images it was measured on and fail when accuracy drops:
-`test_synt` with the YCB-V camera (as in training), `test_synt_f900` with another camera (f = 900 px,
-principal point at the image centre, no jitter), and the sample frame of the README.
+The splits are regenerated from seeds that training never used (the synthetic generator, deterministic),
+with the YCB textured scans as models (`--models DIR`: one folder per object, e.g. `025_mug/textured.obj`),
+so CI can score the shipped ONNX engine on exactly the images it was measured on and fail when accuracy
+drops: `test_synt` with the YCB-V camera (as in training), `test_synt_f900` with another camera (f = 900 px,
+principal point at the image centre, no jitter), and the sample frame of the README. Each split is a typed
+`SynthConfig`; the metrics record the settings in which it differs from `tinypose synth`'s defaults.
 
     python -m training.evaluation.heldout --onnx model/weights/tinydetr_pose_synth_ycbv.onnx \
         --models YCB_MODELS [--write model/weights/metrics.json]
@@ -14,44 +15,80 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-_COMMON: tuple[str, ...] = (
-    "--objects", "ycbv:2,4,5,12,14,15", "--objects-per-image", "3,5", "--workers", "1", "--no-progress",
-)  # fmt: skip
+from model.errors import TinyPoseError
+from model.typed_config import to_mapping
+from training.synthesis.config import CameraConfig, SynthConfig, preset
+
+if TYPE_CHECKING:
+    from service.pipeline import LocalPredictor
+
+# Six YCB-V objects, 3-5 of them per image, rendered by one worker (the images do not depend on it).
+_COMMON = replace(
+    preset("default"),
+    objects="ycbv:2,4,5,12,14,15",
+    workers=1,
+    scene=replace(preset("default").scene, min_objects=3, max_objects=5),
+)
 # Training used seeds 11 (train_synt) and 12 (val_synt); see configs/synth-ycbv.yaml.
-HELDOUT_SYNTH_ARGS: tuple[str, ...] = (
-    *_COMMON, "--scenes", "2", "--images-per-scene", "25", "--seed", "1000", "--split", "test_synt",
-)  # fmt: skip
 HELDOUT_SPLIT = "test_synt"
-OTHER_CAMERA_SYNTH_ARGS: tuple[str, ...] = (
-    *_COMMON, "--scenes", "2", "--images-per-scene", "25", "--seed", "1001", "--split", "test_synt_f900",
-    "--camera", "900,900,320,240,640,480", "--camera-jitter", "0",
-)  # fmt: skip
+HELDOUT_CONFIG = replace(_COMMON, scenes=2, images_per_scene=25, seed=1000, split=HELDOUT_SPLIT)
 OTHER_CAMERA_SPLIT = "test_synt_f900"
-# examples/sample_frame.jpg is image 0 of this one-image scene (its .json says so); the README's request.
-SAMPLE_SYNTH_ARGS: tuple[str, ...] = (
-    "--objects", "ycbv:2,4,5,12,14,15", "--scenes", "1", "--images-per-scene", "1", "--seed", "2026",
-    "--objects-per-image", "4,4", "--split", "sample", "--workers", "1", "--no-progress",
+OTHER_CAMERA_CONFIG = replace(
+    _COMMON,
+    scenes=2,
+    images_per_scene=25,
+    seed=1001,
+    split=OTHER_CAMERA_SPLIT,
+    camera=CameraConfig(
+        fx=900.0, fy=900.0, cx=320.0, cy=240.0, width=640, height=480,
+        focal_jitter=0.0, aspect_jitter=0.0, principal_jitter_px=0.0,
+    ),
 )  # fmt: skip
-SPLITS = {
-    HELDOUT_SPLIT: HELDOUT_SYNTH_ARGS,
-    OTHER_CAMERA_SPLIT: OTHER_CAMERA_SYNTH_ARGS,
-    "sample": SAMPLE_SYNTH_ARGS,
+# examples/sample_frame.jpg is image 0 of this one-image scene (its .json says so); the README's request.
+SAMPLE_CONFIG = replace(
+    _COMMON,
+    scenes=1,
+    images_per_scene=1,
+    seed=2026,
+    split="sample",
+    scene=replace(_COMMON.scene, min_objects=4, max_objects=4),
+)
+SPLITS: dict[str, SynthConfig] = {
+    HELDOUT_SPLIT: HELDOUT_CONFIG,
+    OTHER_CAMERA_SPLIT: OTHER_CAMERA_CONFIG,
+    "sample": SAMPLE_CONFIG,
 }
 # The bundled model's goal on the sample frame: every visible object within this fraction of its diameter.
 SAMPLE_ADDS_DIAMETER_FRACTION = 0.1
 
 
 def generate_heldout(root: Path, models_dir: Path, split: str = HELDOUT_SPLIT) -> Path:
-    """Render one held-out split (test_synt, test_synt_f900 or sample) into `root` with `tinypose synth`."""
-    import tinypose
+    """Render one held-out split (test_synt, test_synt_f900 or sample) into `root` with the generator."""
+    from training.synthesis.generate import generate
 
-    code = tinypose.main(["synth", "--out", str(root), "--models", str(models_dir), *SPLITS[split]])
-    if code != 0:
-        raise RuntimeError(f"tinypose synth failed with exit code {code}")
+    generate(replace(SPLITS[split], models_dir=str(models_dir)), root, progress=False)
     return root
+
+
+def split_settings(split: str) -> dict[str, Any]:
+    """The split's settings that differ from `tinypose synth`'s defaults (the models folder aside)."""
+    return _differences(to_mapping(SPLITS[split]), to_mapping(SynthConfig()))
+
+
+def _differences(values: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    changed = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            if inner := _differences(value, defaults[key]):
+                changed[key] = inner
+        elif value != defaults[key]:
+            changed[key] = value
+    return changed
 
 
 def _evaluate_split(onnx_path: Path, root: Path, split: str) -> tuple[Any, Any]:
@@ -87,10 +124,15 @@ def sample_frame_report(onnx_path: Path, root: Path, models_dir: Path) -> list[d
 
 
 def real_frame_report(
-    onnx_path: Path, real_root: Path, models_dir: Path, split: str = "test"
+    onnx_path: Path,
+    real_root: Path,
+    models_dir: Path,
+    split: str = "test",
+    local: LocalPredictor | None = None,
 ) -> dict[str, Any]:
     """The service's default answer on a real BOP split (e.g. the real YCB-V frame): precision, recall and,
-    per ground-truth object the engine knows, its best detection's score, IoU, ADD-S and ADD-S / diameter."""
+    per ground-truth object the engine knows, its best detection's score, IoU, ADD-S and ADD-S / diameter.
+    `local`: the engine already opened for the service's pipeline (else it is opened here)."""
     from training.evaluation.data import load_evaluation_data
     from training.evaluation.served import score_answers, serve_records
     from training.synthesis.model_folders import bop_models_folder
@@ -103,7 +145,7 @@ def real_frame_report(
     }
     with bop_models_folder(models_dir, only=present) as bop_models:
         data = load_evaluation_data(real_root, split, models_dir=bop_models)
-        answers = serve_records(onnx_path, data.records)
+        answers = serve_records(local or onnx_path, data.records)
         served = score_answers(data.records, data.models, answers)
     rows = [
         {"scene_id": r.scene_id, "im_id": r.im_id, "obj_id": r.obj_id, "visib_fract": r.visib_fract,
@@ -115,20 +157,24 @@ def real_frame_report(
     return {"split": str(real_root.name), "served_answer": served.to_dict(), "objects": rows}
 
 
-def evaluate_engine(onnx_path: Path, root: Path, split: str = HELDOUT_SPLIT) -> dict[str, Any]:
+def evaluate_engine(
+    onnx_path: Path, root: Path, split: str = HELDOUT_SPLIT, local: LocalPredictor | None = None
+) -> dict[str, Any]:
     """ADD-S / ADD(-S) AUC (mean over objects, per object), detection recall at the served threshold, and
     precision and recall of the service's default answer (with and without its duplicate suppression), of
-    an engine on one held-out split."""
-    from training.evaluation.served import score_answers, serve_records
+    an engine on one held-out split. The answer is served once, without the suppression, and suppressed
+    afterwards by the service's own rule; `local`: the engine already opened for the service's pipeline."""
+    from training.evaluation import served as serving
 
     data, result = _evaluate_split(onnx_path, root, split)
-    answers = serve_records(onnx_path, data.records)
-    served = score_answers(data.records, data.models, answers)
-    unsuppressed = serve_records(onnx_path, data.records, suppress_duplicates=False)
-    with_duplicates = score_answers(data.records, data.models, unsuppressed)
-    threshold = answers.default_threshold  # a detection "counts" for the recall from the served threshold on
+    local = local or serving.load_served_engine(onnx_path)
+    unsuppressed = serving.serve_records(local, data.records, suppress_duplicates=False)
+    served = serving.score_answers(data.records, data.models, serving.without_duplicates(unsuppressed))
+    with_duplicates = serving.score_answers(data.records, data.models, unsuppressed)
+    # A detection "counts" for the recall from the served threshold on.
+    threshold = unsuppressed.default_threshold
     return {
-        "split": {"synth_args": list(SPLITS[split]), "name": split, "images": len(data.records)},
+        "split": {"name": split, "images": len(data.records), "synth_settings": split_settings(split)},
         "instances": len(result.instances),
         "auc_adds_mean": result.auc_adds.mean,
         "auc_add_s_mean": result.auc_add_s.mean,
@@ -158,19 +204,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sample", type=Path, metavar="DIR",
                         help="instead: score the README's sample frame, regenerated into DIR")  # fmt: skip
     args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except TinyPoseError as err:
+        print(f"heldout: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.sample:
         for row in sample_frame_report(args.onnx, args.sample, args.models):
             print(f"obj {row['obj_id']:3d}  visible {row['visib_fract']:.2f}  score {row['score'] or 0:.3f}  "
                   f"ADD-S {row['adds_m'] * 1000:7.1f} mm = {row['adds_over_diameter']:6.1%} of the diameter"
                   f"  {'ok' if row['within_goal'] else 'above the 10 % goal'}")  # fmt: skip
         return 0
+    from training.evaluation.served import load_served_engine
+
+    local = load_served_engine(args.onnx)  # one engine session for every split
     metrics = {}
     for split in (HELDOUT_SPLIT, OTHER_CAMERA_SPLIT):
         if not (args.data / split).is_dir():
             generate_heldout(args.data, args.models, split)
-        metrics[split] = evaluate_engine(args.onnx, args.data, split)
+        metrics[split] = evaluate_engine(args.onnx, args.data, split, local)
     if args.real:
-        metrics["real_" + args.real.name] = real_frame_report(args.onnx, args.real, args.models)
+        metrics["real_" + args.real.name] = real_frame_report(args.onnx, args.real, args.models, local=local)
     print(json.dumps(metrics, indent=2))
     if args.write:
         args.write.write_text(json.dumps(metrics, indent=2) + "\n")

@@ -10,26 +10,33 @@ JPEG/PNG bytes) and reports
   score, IoU and ADD-S, also as a fraction of the object's diameter.
 The answers are served once at threshold 0 and thresholded here: the service's per-query label choice and
 its duplicate suppression decide each detection from higher-scoring ones only, so thresholding afterwards
-gives exactly the answer served at that threshold.
+gives exactly the answer served at that threshold. For the same reason the suppression may follow the
+engine: `without_duplicates` applies the service's own rule (`service.response.distinct_detections`) to
+answers served without it, so one engine pass gives the answer with and without duplicates.
 Only objects the engine knows count as ground truth.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from training.evaluation.evaluate import adds_distance
+
+if TYPE_CHECKING:
+    from service.pipeline import LocalPredictor
 
 IOU_MATCH = 0.5
 
 
 @dataclass(frozen=True)
 class ServedDetection:
+    class_id: int  # the engine's class index
     obj_id: int
     score: float
     box_xyxy: np.ndarray  # original pixels
@@ -95,27 +102,42 @@ def xywh_to_xyxy(box: Sequence[int]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ServedAnswers:
-    """Each record's answer at threshold 0, the engine's objects and its default threshold (what a request
-    without score_threshold gets: `tinypose.score_threshold` in the engine metadata, else 0.5)."""
+    """Each record's answer at threshold 0 (detections best first), the engine's objects, its default
+    threshold (what a request without score_threshold gets: `tinypose.score_threshold` in the engine
+    metadata, else 0.5) and its objects' diameters (metres, per class; None where the engine has none)."""
 
     answers: list[list[ServedDetection]]
     obj_ids: tuple[int, ...]
     default_threshold: float
+    diameters_m: tuple[float, ...] | None = None
+
+
+def load_served_engine(engine_path: str | Path) -> LocalPredictor:
+    """The service's pipeline on an engine, opened once to serve every split of an evaluation."""
+    from model.errors import CheckpointError
+    from service.engine import load_engine
+    from service.pipeline import LocalPredictor
+
+    local = LocalPredictor(load_engine(engine_path, ["CPUExecutionProvider"], spin=False))
+    if local.engine.metadata.obj_ids is None:
+        raise CheckpointError(engine_path, "the engine's metadata names no BOP object ids")
+    return local
 
 
 def serve_records(
-    engine_path: str | Path, records: Sequence[Any], suppress_duplicates: bool = True, **options: Any
+    engine: str | Path | LocalPredictor,
+    records: Sequence[Any],
+    suppress_duplicates: bool = True,
+    **options: Any,
 ) -> ServedAnswers:
     """The service's answer (default options, threshold 0 unless given) for each record's image file,
-    through the service's own pipeline; `suppress_duplicates=False` turns the duplicate suppression off,
-    other keywords are further `service.pipeline.PredictOptions` fields."""
-    from service.engine import load_engine
-    from service.pipeline import LocalPredictor, PredictOptions
+    through the service's own pipeline on `engine` (an engine file, or one opened by `load_served_engine`);
+    `suppress_duplicates=False` turns the duplicate suppression off, other keywords are further
+    `service.pipeline.PredictOptions` fields."""
+    from service.pipeline import PredictOptions
 
-    local = LocalPredictor(load_engine(engine_path, ["CPUExecutionProvider"], spin=False))
+    local = load_served_engine(engine) if isinstance(engine, str | Path) else engine
     meta = local.engine.metadata
-    if meta.obj_ids is None:
-        raise ValueError(f"{engine_path}: the engine's metadata names no BOP object ids")
     options = PredictOptions(
         **{"score_threshold": 0.0, "suppress_duplicates": suppress_duplicates, **options}
     )
@@ -123,11 +145,31 @@ def serve_records(
     for record in records:
         response = local.predict(record.rgb_path.read_bytes(), record.K, options)
         answers.append([
-            ServedDetection(int(d.obj_id), float(d.score), np.asarray(d.box_xyxy, dtype=np.float64),
-                            np.asarray(d.rotation, dtype=np.float64), np.asarray(d.translation_m))
+            ServedDetection(int(d.class_id), int(d.obj_id), float(d.score),
+                            np.asarray(d.box_xyxy, np.float64), np.asarray(d.rotation, np.float64),
+                            np.asarray(d.translation_m))
             for d in response.detections
         ])  # fmt: skip
-    return ServedAnswers(answers, tuple(meta.obj_ids), meta.score_threshold)
+    return ServedAnswers(answers, tuple(meta.obj_ids), meta.score_threshold, meta.diameters_m)
+
+
+def without_duplicates(served: ServedAnswers) -> ServedAnswers:
+    """The answers as the service's duplicate suppression (at its default rule) leaves them: what
+    `serve_records` gives with suppression, from answers it served without, exactly."""
+    from service.inputs import DUPLICATE_CENTRE_FRACTION, DUPLICATE_IOU
+    from service.response import distinct_detections
+
+    kept = []
+    for answer in served.answers:
+        if not answer:
+            kept.append([])
+            continue
+        distinct = distinct_detections(
+            np.array([d.class_id for d in answer]), np.array([d.box_xyxy for d in answer]),
+            np.array([d.t_m for d in answer]), served.diameters_m, DUPLICATE_IOU, DUPLICATE_CENTRE_FRACTION,
+        )  # fmt: skip
+        kept.append([d for d, keep in zip(answer, distinct, strict=True) if keep])
+    return dataclasses.replace(served, answers=kept)
 
 
 def score_answers(

@@ -6,6 +6,10 @@ Only argparse is imported here; the renderer, trimesh and OpenCV load inside `ru
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from training.synthesis.config import SynthConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -65,13 +69,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def config_from_args(args: argparse.Namespace):
+def config_from_args(args: argparse.Namespace) -> SynthConfig:
     """The SynthConfig of a preset with the command-line overrides applied."""
+    from dataclasses import replace
+
     from model.errors import ConfigError
     from training.synthesis.config import CameraConfig, preset
 
     config = preset(args.preset)
-    for flag, attr in (
+    flags = (
         ("objects", "objects"),
         ("models", "models_dir"),
         ("appearance", "appearance"),
@@ -83,29 +89,31 @@ def config_from_args(args: argparse.Namespace):
         ("seed", "seed"),
         ("workers", "workers"),
         ("split", "split"),
-    ):
-        value = getattr(args, flag)
-        if value is not None:
-            setattr(config, attr, value)
+    )
+    changes = {attr: getattr(args, flag) for flag, attr in flags if getattr(args, flag) is not None}
+    camera = config.camera
     if args.camera:
         parsed = CameraConfig.parse(args.camera)
-        for name in ("fx", "fy", "cx", "cy", "width", "height"):
-            setattr(config.camera, name, getattr(parsed, name))
+        camera = replace(
+            camera, **{k: getattr(parsed, k) for k in ("fx", "fy", "cx", "cy", "width", "height")}
+        )
     if args.camera_jitter is not None:
-        if not 0.0 <= args.camera_jitter < 1.0:
-            raise ConfigError(f"--camera-jitter must lie in [0, 1), got {args.camera_jitter}")
-        config.camera.focal_jitter = args.camera_jitter
-        if args.camera_jitter == 0.0:
-            config.camera.aspect_jitter = config.camera.principal_jitter_px = 0.0
+        still = args.camera_jitter == 0.0  # 0 keeps --camera exactly, principal point included
+        camera = replace(
+            camera,
+            focal_jitter=args.camera_jitter,
+            aspect_jitter=0.0 if still else camera.aspect_jitter,
+            principal_jitter_px=0.0 if still else camera.principal_jitter_px,
+        )
     if args.objects_per_image:
         try:
             lo, hi = (int(x) for x in args.objects_per_image.split(","))
         except ValueError as err:
             raise ConfigError(f"--objects-per-image wants MIN,MAX, got {args.objects_per_image!r}") from err
-        config.scene.min_objects, config.scene.max_objects = lo, hi
+        changes["scene"] = replace(config.scene, min_objects=lo, max_objects=hi)
     if args.backgrounds:
-        config.background.image_dir = args.backgrounds
-    return config
+        changes["background"] = replace(config.background, image_dir=args.backgrounds)
+    return replace(config, camera=camera, **changes)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,16 +1,22 @@
-"""Typed settings of the synthetic generator and its presets (`default`, and `ci`: tiny and fast)."""
+"""Typed settings of the synthetic generator and its presets (`default`, and `ci`: tiny and fast).
+
+Frozen like every config (change one with `dataclasses.replace`); each checks itself when built, so a bad
+setting fails before any model loads. `model.typed_config` reads them from a mapping (the `config` of a
+dataset's synth_config.json) and writes them back.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from model.errors import ConfigError
+from model.typed_config import to_mapping
 
 YCBV_CAMERA = (1066.778, 1067.487, 312.9869, 241.3109, 640, 480)
 
 
-@dataclass
+@dataclass(frozen=True)
 class CameraConfig:
     """Nominal pinhole camera and its per-image jitter."""
 
@@ -25,6 +31,21 @@ class CameraConfig:
     principal_jitter_px: float = 12.0  # uniform shift of cx, cy
     depth_scale: float = 0.1  # depth PNG value * depth_scale = mm (YCB-V uses 0.1)
 
+    def __post_init__(self) -> None:
+        if self.fx <= 0 or self.fy <= 0 or self.width < 8 or self.height < 8:
+            raise ConfigError(
+                "camera focal lengths must be > 0 and the image at least 8x8, got "
+                f"fx={self.fx}, fy={self.fy}, {self.width}x{self.height}"
+            )
+        if not 0.0 <= self.focal_jitter < 1.0:
+            raise ConfigError(
+                f"camera.focal_jitter (--camera-jitter) must lie in [0, 1), got {self.focal_jitter}"
+            )
+        if self.aspect_jitter < 0 or self.principal_jitter_px < 0:
+            raise ConfigError("camera.aspect_jitter and camera.principal_jitter_px must be >= 0")
+        if self.depth_scale <= 0:
+            raise ConfigError(f"camera.depth_scale must be > 0, got {self.depth_scale}")
+
     @classmethod
     def parse(cls, text: str) -> CameraConfig:
         """`fx,fy,cx,cy,width,height` as given to --camera."""
@@ -36,12 +57,13 @@ class CameraConfig:
             width, height = int(parts[4]), int(parts[5])
         except ValueError as err:
             raise ConfigError(f"--camera: not a number in {text!r}") from err
-        if fx <= 0 or fy <= 0 or width < 8 or height < 8:
-            raise ConfigError(f"--camera: focal lengths must be > 0 and the image at least 8x8, got {text!r}")
-        return cls(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
+        try:
+            return cls(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
+        except ConfigError as err:
+            raise ConfigError(f"--camera {text!r}: {err}") from None
 
 
-@dataclass
+@dataclass(frozen=True)
 class SceneConfig:
     """What goes into one image."""
 
@@ -62,8 +84,17 @@ class SceneConfig:
     camera_elevation_deg: tuple[float, float] = (15.0, 75.0)  # above the table plane
     max_model_distractors: int = 3  # unannotated models of the --models folder standing among the objects
 
+    def __post_init__(self) -> None:
+        if not 1 <= self.min_objects <= self.max_objects:
+            raise ConfigError(
+                "scene.min_objects/max_objects (--objects-per-image) must satisfy 1 <= min <= max, "
+                f"got {self.min_objects}, {self.max_objects}"
+            )
+        if not 0 < self.tz_range_mm[0] <= self.tz_range_mm[1]:
+            raise ConfigError(f"scene.tz_range_mm must be increasing and positive, got {self.tz_range_mm}")
 
-@dataclass
+
+@dataclass(frozen=True)
 class LightingConfig:
     """Light and material response, drawn per image (light) and per instance (material)."""
 
@@ -77,8 +108,14 @@ class LightingConfig:
     point_light_probability: float = 0.6  # each light: a lamp at a position (else a distant light)
     colour_temperature_k: tuple[float, float] = (2700.0, 7500.0)
 
+    def __post_init__(self) -> None:
+        if not 0 <= self.num_lights[0] <= self.num_lights[1] <= 4:
+            raise ConfigError(
+                f"lighting.num_lights must be an increasing range in 0..4, got {self.num_lights}"
+            )
 
-@dataclass
+
+@dataclass(frozen=True)
 class BackgroundConfig:
     """Procedural backgrounds, and optionally photos from a folder (used with `image_probability`)."""
 
@@ -86,7 +123,7 @@ class BackgroundConfig:
     image_probability: float = 0.7
 
 
-@dataclass
+@dataclass(frozen=True)
 class PostConfig:
     """Sensor effects applied to the final RGB (training.synthesis.sensor)."""
 
@@ -100,8 +137,13 @@ class PostConfig:
     gamma_jitter: float = 0.15
     jpeg_quality_range: tuple[int, int] = (70, 97)
 
+    def __post_init__(self) -> None:
+        lo, hi = self.jpeg_quality_range
+        if not 1 <= lo <= hi <= 100:
+            raise ConfigError(f"post.jpeg_quality_range must be 1 <= lo <= hi <= 100, got {(lo, hi)}")
 
-@dataclass
+
+@dataclass(frozen=True)
 class SynthConfig:
     """Everything `tinypose synth` needs besides the output folder."""
 
@@ -123,35 +165,20 @@ class SynthConfig:
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
     post: PostConfig = field(default_factory=PostConfig)
 
-    def validate(self) -> None:
-        s = self.scene
+    def __post_init__(self) -> None:
         if self.scenes < 1 or self.images_per_scene < 1:
             raise ConfigError(
                 f"--scenes and --images-per-scene must be >= 1, got {self.scenes}, {self.images_per_scene}"
             )
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
-        if not 1 <= s.min_objects <= s.max_objects:
-            raise ConfigError(
-                "scene.min_objects/max_objects must satisfy 1 <= min <= max, "
-                f"got {s.min_objects}, {s.max_objects}"
-            )
-        if not 0 < s.tz_range_mm[0] <= s.tz_range_mm[1]:
-            raise ConfigError(f"scene.tz_range_mm must be increasing and positive, got {s.tz_range_mm}")
-        if self.camera.depth_scale <= 0:
-            raise ConfigError(f"camera.depth_scale must be > 0, got {self.camera.depth_scale}")
-        lo, hi = self.post.jpeg_quality_range
-        if not 1 <= lo <= hi <= 100:
-            raise ConfigError(f"post.jpeg_quality_range must be 1 <= lo <= hi <= 100, got {(lo, hi)}")
         if self.appearance not in ("auto", "procedural"):
             raise ConfigError(f"--appearance must be auto or procedural, got {self.appearance!r}")
         if self.texture_size < 16:
             raise ConfigError(f"--texture-size must be >= 16, got {self.texture_size}")
-        if self.lighting.num_lights[0] < 0 or self.lighting.num_lights[1] > 4:
-            raise ConfigError(f"lighting.num_lights must lie in 0..4, got {self.lighting.num_lights}")
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+    def to_dict(self) -> dict[str, Any]:
+        return to_mapping(self)
 
 
 def preset(name: str) -> SynthConfig:

@@ -52,6 +52,16 @@ class ModelSet:
             if model.obj_id not in self.stable:
                 self.stable[model.obj_id] = stable_poses(model.vertices, model.faces)
 
+    def compute_geometry(self) -> None:
+        """Diameters, closedness and normals of every model, computed here once instead of in every
+        worker."""
+        from training.mesh_geometry import vertex_normals
+
+        for model in self.objects + self.distractors:
+            _ = model.diameter, model.closed_outward
+            if model.normals is None:
+                model.normals = vertex_normals(model.vertices, model.faces)
+
 
 def load_objects(config: SynthConfig) -> ModelSet:
     """The object models named by config.objects (from config.models_dir when given), with their appearance:
@@ -142,6 +152,7 @@ class ImageMaker:
                 model.normals,
                 model.uv,
                 model.texture,
+                cull_back_faces=model.closed_outward,
             )
             self.vertices[model.obj_id] = model.vertices
         for key, (vertices, faces, uv) in distractor_meshes().items():
@@ -171,7 +182,7 @@ class ImageMaker:
 
     def render_frame(self, frame: Frame, rng: np.random.Generator) -> tuple:
         """RGB (composited, with sensor effects), depth, masks, visible masks and gt_info of one frame."""
-        from training.synthesis.renderer import projected_box
+        from training.synthesis.projection import projected_box
 
         for name, image in frame.textures.items():
             self.renderer.set_texture(name, image)
@@ -265,10 +276,16 @@ def _union_box(a: list[int], b: list[int]) -> list[int]:
 _WORKER: ImageMaker | None = None
 
 
+# llvmpipe threads of each pool worker (LP_NUM_THREADS, read when the GL context is made) unless set in the
+# environment: 0 rasterises in the worker's own thread, as the workers already keep the cores busy.
+POOL_WORKER_RASTER_THREADS = 0
+
+
 def _init_worker(config: SynthConfig, model_set: ModelSet, split_dir: Path, threads: int | None) -> None:
+    """Make this process's ImageMaker; `threads` (pool workers) sets llvmpipe's rasteriser threads."""
     global _WORKER
-    if threads:
-        os.environ["LP_NUM_THREADS"] = str(threads)  # read by llvmpipe when the context is created
+    if threads is not None:
+        os.environ.setdefault("LP_NUM_THREADS", str(threads))
     _WORKER = ImageMaker(config, model_set.objects, split_dir, model_set.distractors, model_set.stable)
 
 
@@ -292,7 +309,6 @@ def generate(
 
     from tqdm import tqdm
 
-    config.validate()
     root = Path(out_dir)
     split_dir = root / config.split
     if split_dir.exists() and any(split_dir.iterdir()):
@@ -305,6 +321,7 @@ def generate(
     model_set = load_objects(config)
     if config.scene.tabletop_probability > 0:
         model_set.compute_stable_poses()
+    model_set.compute_geometry()
     models = model_set.objects
     cam = config.camera
     writer.write_models(root / "models", models)
@@ -334,7 +351,9 @@ def generate(
         method = "fork" if fork_ok else "spawn"
         ctx = mp.get_context(method)
         with ctx.Pool(
-            config.workers, initializer=_init_worker, initargs=(config, model_set, split_dir, 1)
+            config.workers,
+            initializer=_init_worker,
+            initargs=(config, model_set, split_dir, POOL_WORKER_RASTER_THREADS),
         ) as pool:
             for result in pool.imap_unordered(_work, batches):
                 records.extend(result)

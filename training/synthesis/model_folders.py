@@ -16,9 +16,13 @@ images, so a 1024 map keeps every detail the camera resolves and costs a sixteen
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
+import os
 import re
+import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -209,16 +213,114 @@ def _vertices(mesh: object) -> np.ndarray:
     return np.asarray(mesh.vertices, dtype=np.float64)
 
 
+# The converted models of a scan or mesh folder are cached under a key of everything they follow from: the
+# source files (path, size, modification time), the ids kept, the converting code and its libraries.
+CACHE_ENV = "TINYPOSE_CACHE_DIR"
+_CACHE_ENTRIES_KEPT = 8
+_CONVERTER_MODULES = (
+    "training.synthesis.model_folders", "training.synthesis.objects", "training.synthesis.writer",
+    "training.mesh_geometry", "model.rotations",
+)  # fmt: skip
+_CONVERTER_LIBRARIES = (
+    "numpy",
+    "scipy",
+    "trimesh",
+)  # by their installed version (no import: trimesh's is slow)
+
+
 @contextlib.contextmanager
 def bop_models_folder(models: Path | None, only: set[int] | None = None) -> Iterator[Path | None]:
     """A BOP models folder for a `--models` option: the folder itself when it is one, else the models it
-    holds (textured scans, meshes; `only` these ids) written as BOP models into a temporary folder; None
-    without one."""
+    holds (textured scans, meshes; `only` these ids) written as BOP models; None without one.
+
+    Converting textured scans takes seconds per object, so the result is kept in a cache folder
+    (`$TINYPOSE_CACHE_DIR`, else `$XDG_CACHE_HOME/tinypose` or `~/.cache/tinypose`; the 8 last used sets)
+    and reused while the source files, `only` and the converting code stay the same. Where no cache folder
+    can be written, a temporary folder holds them for the duration of the `with` block. Read it, never
+    write into it."""
     if models is None or (Path(models) / "models_info.json").is_file():
         yield models
         return
+    models = Path(models)
+    cache = _models_cache()
+    if cache is None:
+        with tempfile.TemporaryDirectory(prefix="tinypose-models-") as tmp:
+            _write_bop_models(Path(tmp), models, only)
+            yield Path(tmp)
+        return
+    yield _cached_bop_models(cache, models, only)
+
+
+def _write_bop_models(out: Path, models: Path, only: set[int] | None) -> None:
     from training.synthesis.writer import write_models
 
-    with tempfile.TemporaryDirectory(prefix="tinypose-models-") as tmp:
-        write_models(Path(tmp), load_model_folder(models, only=only))
-        yield Path(tmp)
+    write_models(out, load_model_folder(models, only=only))
+
+
+def _models_cache() -> Path | None:
+    base = (
+        os.environ.get(CACHE_ENV)
+        or Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tinypose"
+    )
+    cache = Path(base) / "bop-models"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return cache if os.access(cache, os.W_OK | os.X_OK) else None
+
+
+def _cached_bop_models(cache: Path, models: Path, only: set[int] | None) -> Path:
+    """The cache entry of `models`, converted first where it is missing: written beside the entries and
+    renamed into place, so a reader never sees a half-written one (of two writers at once, one wins)."""
+    entry = cache / _models_key(models, only)
+    if not entry.is_dir():
+        partial = Path(tempfile.mkdtemp(prefix=".partial-", dir=cache))
+        try:
+            _write_bop_models(partial, models, only)
+            try:
+                partial.rename(entry)
+            except OSError:
+                if not entry.is_dir():
+                    raise
+        finally:
+            shutil.rmtree(partial, ignore_errors=True)
+    os.utime(entry)  # the last used come last to be evicted
+    _evict(cache, entry)
+    return entry
+
+
+def _models_key(models: Path, only: set[int] | None) -> str:
+    import importlib.metadata
+    import importlib.util
+
+    import cv2
+
+    root = models.resolve()
+    digest = hashlib.sha256(json.dumps([str(root), None if only is None else sorted(only)]).encode())
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        stat = path.stat()
+        digest.update(f"{path.relative_to(root)}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
+    for name in _CONVERTER_MODULES:
+        digest.update(Path(importlib.util.find_spec(name).origin).read_bytes())
+    for name in _CONVERTER_LIBRARIES:
+        digest.update(f"{name}={importlib.metadata.version(name)}\n".encode())
+    digest.update(f"opencv={cv2.__version__}\n".encode())
+    return digest.hexdigest()[:32]
+
+
+def _evict(cache: Path, current: Path) -> None:
+    """Remove all but the last used entries, and what writers that died left half-written a day ago; best
+    effort, as another process may be evicting too."""
+    try:
+        entries = sorted(
+            (p for p in cache.iterdir() if p.is_dir() and not p.name.startswith(".")),
+            key=lambda p: p.stat().st_mtime,
+            reverse=True,
+        )
+        stale = [p for p in entries[_CACHE_ENTRIES_KEPT:] if p != current]
+        stale += [p for p in cache.glob(".partial-*") if time.time() - p.stat().st_mtime > 86400]
+    except OSError:
+        return
+    for path in stale:
+        shutil.rmtree(path, ignore_errors=True)

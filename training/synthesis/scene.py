@@ -16,8 +16,8 @@ from training.synthesis import tabletop
 from training.synthesis.backgrounds import background_files, photo_crop, procedural_background
 from training.synthesis.config import SynthConfig
 from training.synthesis.objects import ObjectModel
-from training.synthesis.renderer import Light
 from training.synthesis.sensor import SensorEffects
+from training.synthesis.shading import Light
 from training.synthesis.surfaces import SurfacePool
 
 PLANE_KEY = -1000  # the unit quad of table tops and walls

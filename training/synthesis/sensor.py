@@ -49,19 +49,24 @@ class SensorEffects:
         import cv2
 
         levels = np.arange(256, dtype=np.float32) / 255.0
-        out = np.empty_like(rgb)
+        luts = np.empty((1, 256, 3), np.uint8)
         for c in range(3):  # one lookup table per channel: gain in linear light, then the tone curve
             lut = np.clip((levels**2.2 * self.gains[c]) ** (1.0 / (2.2 * self.gamma)), 0.0, 1.0)
-            out[:, :, c] = cv2.LUT(rgb[:, :, c], np.round(lut * 255.0).astype(np.uint8))
+            luts[0, :, c] = np.round(lut * 255.0).astype(np.uint8)
+        out = cv2.LUT(np.ascontiguousarray(rgb), luts)
         if self.defocus_sigma > 0:
             out = cv2.GaussianBlur(out, (0, 0), self.defocus_sigma)
         if self.motion_length >= 1.5:
             out = cv2.filter2D(out, -1, motion_kernel(self.motion_length, self.motion_angle))
         if self.noise_std > 0.05:
-            signal = out.astype(np.float32)
-            std = self.noise_std * np.sqrt(0.25 + signal / 255.0)  # read noise plus shot noise
-            noisy = signal + rng.standard_normal(out.shape, dtype=np.float32) * std
-            out = np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
+            # Read noise plus shot noise: std = noise_std * sqrt(0.25 + level / 255), looked up per level.
+            # The float32 steps are those of the plain formula, so the result is the same to the bit.
+            std = self.noise_std * np.sqrt(0.25 + np.arange(256, dtype=np.float32) / 255.0)
+            noisy = rng.standard_normal(out.shape, dtype=np.float32)
+            noisy *= cv2.LUT(out, std.astype(np.float32))
+            noisy += out
+            noisy += 0.5
+            out = np.clip(noisy, 0, 255, out=noisy).astype(np.uint8)
         return np.ascontiguousarray(out)
 
 

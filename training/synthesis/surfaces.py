@@ -80,6 +80,6 @@ def tiles(rng: np.random.Generator, size: int) -> np.ndarray:
     else:
         checker = np.zeros((size, size), bool)
     grout = near[:, None] | near[None, :]
-    image = np.where(checker[:, :, None], a, b).astype(np.float32)
-    image = np.where(grout[:, :, None], image * 0.6, image)
-    return np.clip(image, 0, 255).astype(np.uint8)
+    colours = np.stack([b, a]).astype(np.float32)  # index 0: b, 1: a; 2, 3: the same in grout
+    palette = np.clip(np.concatenate([colours, colours * 0.6]), 0, 255).astype(np.uint8)
+    return palette[checker.astype(np.intp) + 2 * grout]

@@ -77,6 +77,28 @@ def depth_to_png_values(depth_mm: np.ndarray, depth_scale: float) -> np.ndarray:
     return np.clip(np.round(depth_mm / depth_scale), 0, 65535).astype(np.uint16)
 
 
+def png_params(kind: str) -> list[int]:
+    """cv2.imwrite parameters of the lossless PNGs: a few fixed choices encode several times faster than
+    libpng's default of trying every row filter, at about the same size.
+
+    "mask" (0/255, long runs of one value): no row filter, run-length deflate; "depth" (uint16, smooth):
+    the "sub" filter (differences along the row), fastest zlib level. OpenCV builds without the filter
+    option get the zlib level alone."""
+    import cv2
+
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    if kind == "mask":
+        params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+        png_filter = getattr(cv2, "IMWRITE_PNG_FILTER_NONE", None)
+    elif kind == "depth":
+        png_filter = getattr(cv2, "IMWRITE_PNG_FILTER_SUB", None)
+    else:
+        raise ValueError(f"png_params: kind must be 'mask' or 'depth', got {kind!r}")
+    if png_filter is not None and hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        params += [cv2.IMWRITE_PNG_FILTER, png_filter]
+    return params
+
+
 def write_image_files(
     scene_dir: Path,
     im_id: int,
@@ -92,11 +114,12 @@ def write_image_files(
     cv2.imwrite(
         str(scene_dir / "rgb" / f"{im_id:06d}.jpg"), rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
     )
-    cv2.imwrite(str(scene_dir / "depth" / f"{im_id:06d}.png"), depth_png)
+    cv2.imwrite(str(scene_dir / "depth" / f"{im_id:06d}.png"), depth_png, png_params("depth"))
+    mask_params = png_params("mask")
     for gt_id, (mask, visib) in enumerate(zip(masks, masks_visib, strict=True)):
         name = f"{im_id:06d}_{gt_id:06d}.png"
-        cv2.imwrite(str(scene_dir / "mask" / name), mask.astype(np.uint8) * 255)
-        cv2.imwrite(str(scene_dir / "mask_visib" / name), visib.astype(np.uint8) * 255)
+        cv2.imwrite(str(scene_dir / "mask" / name), mask.astype(np.uint8) * 255, mask_params)
+        cv2.imwrite(str(scene_dir / "mask_visib" / name), visib.astype(np.uint8) * 255, mask_params)
 
 
 def make_scene_dirs(scene_dir: Path) -> None:
