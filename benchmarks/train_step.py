@@ -1,19 +1,16 @@
 """One training step (forward + loss + backward + AdamW step) at batch 2, 640x640, 13 groups, on the CPU.
 
-Target: <= 2.0 s (LW-DETR's reference implementation: 4.3 s on this 2-core machine). The baseline measured
-in the same run is the forward pass alone in training mode, so the printed ratio says what the matcher,
-the losses, the backward pass and the optimiser add on top. Run: `python benchmarks/train_step.py`;
-`--profile` prints where the time goes (torch.profiler, forward+loss and backward+step apart, by self CPU).
+The first baseline measured in the same run is the forward pass alone in training mode, so the printed ratio
+says what the matcher, the losses, the backward pass and the optimiser add on top. Run:
+`python benchmarks/train_step.py`; `--profile` prints where one step's time goes by part of the network
+(ViT attention and MLP, projector, two-stage selection, decoder, grid_sample, heads, matcher, losses,
+optimiser; forward and backward apart, `benchmarks/step_profile.py`), `--profile-ops` each part by op.
 
 The second baseline is the step's FLOP floor: the forward FLOPs of model + losses (2 x MAC over matmul, conv
 and attention, `torch.utils.flop_counter`) times 3 (the backward pass computes two products per forward
 product: gradients of the inputs and of the weights), divided by the float32 GEMM rate measured in the same
-run. No implementation of the same float32 computation can step faster than that floor on this CPU.
-
-Measured (2026-12, 2 shared cores, AVX2, interleaved with the pre-optimisation tree): 4.3 s -> 3.9 s at
-640; 1.92 s -> 1.72 s at 320x320, batch 4, 4 groups. At 640, batch 2, 13 groups the forward pass is 64.0
-GFLOP (the decoder's 2 x 1300 queries add 22 to the ViT's 2 x 21), so a step is ~192 GFLOP: 2.2 s at this
-CPU's 85-86 GFLOP/s, above the 2.0 s target before a single softmax or LayerNorm is counted.
+run. No implementation of the same float32 computation can step faster than that floor on this CPU. At 640,
+batch 2, 13 groups the decoder's 2 x 1300 queries cost about as much as the ViT.
 """
 
 from __future__ import annotations
@@ -67,29 +64,6 @@ def forward_loss_flops(model, criterion, images, K, targets, size: int) -> float
     return float(counter.get_total_flops())
 
 
-def profile_step(model, criterion, optimizer, images, K, targets, size: int, rows: int = 25) -> None:
-    """One warmed-up step under torch.profiler: forward + loss, then backward + clipping + AdamW."""
-    from torch.profiler import ProfilerActivity, profile
-
-    def forward_loss() -> torch.Tensor:
-        return criterion(model(images, K), targets, (size, size)).total
-
-    def backward_step(loss: torch.Tensor) -> None:
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 0.1)
-        optimizer.step()
-        optimizer.zero_grad(set_to_none=True)
-
-    backward_step(forward_loss())  # warm-up
-    with profile(activities=[ProfilerActivity.CPU]) as forward_profile:
-        loss = forward_loss()
-    with profile(activities=[ProfilerActivity.CPU]) as backward_profile:
-        backward_step(loss)
-    for name, result in (("forward + loss", forward_profile), ("backward + step", backward_profile)):
-        print(f"== {name} ==")
-        print(result.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=640)
@@ -98,7 +72,8 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=4, help="ground-truth objects per image")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--profile", action="store_true", help="print a torch.profiler table of one step")
+    parser.add_argument("--profile", action="store_true", help="print where one step's time goes, by part")
+    parser.add_argument("--profile-ops", action="store_true", help="--profile, each part split by op")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     config = ModelConfig(input_height=args.size, input_width=args.size, group_detr=args.groups)
@@ -128,8 +103,12 @@ def main() -> None:
             times.append(time.perf_counter() - start)
         return times
 
-    if args.profile:
-        profile_step(model, criterion, optimizer, images, K, targets, args.size)
+    if args.profile or args.profile_ops:
+        from benchmarks.step_profile import print_table, profile_by_part
+
+        hw = (args.size, args.size)
+        table = profile_by_part(model, criterion, optimizer, images, K, targets, hw, args.profile_ops)
+        print_table(table, 40 if args.profile_ops else None)
         return
     base = timed(forward_only)
     step = timed(train_step)

@@ -43,7 +43,8 @@ class PackedSelfAttention(nn.Module):
         qk = F.linear(query_key, w_qk, b_qk).view(batch, tokens, 2, self.num_heads, head_dim)
         qk = qk.permute(2, 0, 3, 1, 4)
         v = F.linear(value, w_v, b_v).view(batch, tokens, self.num_heads, head_dim).transpose(1, 2)
-        out = scaled_dot_product_attention(qk[0], qk[1], v, head_dim**-0.5)
+        q, k = qk.unbind(0) if torch.is_grad_enabled() else (qk[0], qk[1])  # see model.vit.CAEAttention
+        out = scaled_dot_product_attention(q, k, v, head_dim**-0.5)
         return self.out_proj(out.transpose(1, 2).reshape(batch, tokens, dim))
 
 
@@ -71,10 +72,11 @@ class DecoderLayer(nn.Module):
         """num_groups > 1 splits the queries into groups that attend only among themselves (Group DETR)."""
         query_key = tgt + query_pos
         if num_groups > 1:
-            attn = self.self_attn(
-                torch.cat(query_key.chunk(num_groups, 1), 0), torch.cat(tgt.chunk(num_groups, 1), 0)
-            )
-            attn = torch.cat(attn.chunk(num_groups, 0), 1)
+            # Each (image, group) is its own attention batch entry. The queries are group-major within an
+            # image, so (B, G * k, C) is viewed as (B * G, k, C): no copy in, out or in the backward pass.
+            batch, total, dim = tgt.shape
+            grouped = (batch * num_groups, total // num_groups, dim)
+            attn = self.self_attn(query_key.reshape(grouped), tgt.reshape(grouped)).reshape(batch, total, dim)
         else:
             attn = self.self_attn(query_key, tgt)
         tgt = self.norm1(tgt + attn)
@@ -95,7 +97,8 @@ def sine_embedding(boxes: torch.Tensor, dim_per_coord: int) -> torch.Tensor:
 
 
 class Decoder(nn.Module):
-    """Returns the normed output of every layer, (L, B, Q, C)."""
+    """Returns the normed output of every layer: L tensors (B, Q, C), each read by its own heads (a list, not
+    a stacked tensor, so the backward pass adds no stack and per-layer slice copies)."""
 
     def __init__(self, config: DecoderConfig) -> None:
         super().__init__()
@@ -112,7 +115,7 @@ class Decoder(nn.Module):
         memory: torch.Tensor,
         spatial_shapes: list[tuple[int, int]],
         num_groups: int,
-    ) -> torch.Tensor:
+    ) -> list[torch.Tensor]:
         """tgt (B, Q, C) content queries; reference_boxes (B, Q, 4) cxcywh, fixed for all layers (lite)."""
         query_pos = self.ref_point_head(sine_embedding(reference_boxes, self.config.hidden_dim // 2))
         level_boxes = reference_boxes[:, :, None].expand(-1, -1, self.config.num_levels, -1)
@@ -120,4 +123,4 @@ class Decoder(nn.Module):
         for layer in self.layers:
             tgt = layer(tgt, query_pos, level_boxes, memory, spatial_shapes, num_groups)
             outputs.append(self.norm(tgt))
-        return torch.stack(outputs)
+        return outputs

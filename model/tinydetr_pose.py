@@ -75,7 +75,7 @@ class TinyDETRPose(nn.Module):
             self.refpoint_embed.weight[:num_queries],
             self.num_groups,
         )
-        layers = [self._predict(hs[i], references, intrinsics, (height, width)) for i in range(hs.shape[0])]
+        layers = [self._predict(layer, references, intrinsics, (height, width)) for layer in hs]
         outputs = dict(layers[-1])
         outputs["aux_outputs"] = layers[:-1]
         outputs["enc_outputs"] = {"pred_logits": enc_logits, "pred_boxes": enc_boxes}

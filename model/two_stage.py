@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from model.config import ModelConfig
@@ -86,22 +87,83 @@ class Transformer(nn.Module):
         # selected ones: the same values and gradients without a backward pass over h*w rows x 13 groups.
         tracing = torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
         recompute = torch.is_grad_enabled() and not tracing
+        if recompute:
+            # (B, G*k) group-major, gathered in one op; all groups' heads then run as batched products.
+            ranked = self._rank_all_groups(memory, num_groups, topk).transpose(0, 1).flatten(1)
+            gathered = torch.gather(memory, 1, ranked[..., None].expand(-1, -1, memory.shape[-1]))
+            anchors = torch.gather(batch_proposals, 1, ranked[..., None].expand(-1, -1, 4))
+            deltas, enc_logits = self._heads_all_groups(gathered, num_groups)
+            enc_boxes = reparam_boxes(deltas, anchors)
+            return enc_boxes.detach(), enc_logits, enc_boxes
         for group in range(num_groups):
-            with torch.set_grad_enabled(not recompute):
-                features = self._project(group, memory)
-                scores = self.enc_out_class_embed[group](features)
-                index = torch.topk(scores.max(-1)[0], topk, dim=1)[1]
-            if recompute:
-                gathered = torch.gather(memory, 1, index[..., None].expand(-1, -1, memory.shape[-1]))
-                selected = self._project(group, gathered)
-            else:
-                selected = torch.gather(features, 1, index[..., None].expand(-1, -1, features.shape[-1]))
+            features = self._project(group, memory)
+            scores = self.enc_out_class_embed[group](features)
+            index = torch.topk(scores.max(-1)[0], topk, dim=1)[1]
+            selected = torch.gather(features, 1, index[..., None].expand(-1, -1, features.shape[-1]))
             # The box head is row-wise, so it runs on the k selected tokens only (not on all h*w).
             anchors = torch.gather(batch_proposals, 1, index[..., None].expand(-1, -1, 4))
             boxes.append(reparam_boxes(self.enc_out_bbox_embed[group](selected), anchors))
             logits.append(self.enc_out_class_embed[group](selected))
         enc_boxes = torch.cat(boxes, 1)
         return enc_boxes.detach(), torch.cat(logits, 1), enc_boxes
+
+    @torch.no_grad()
+    def _rank_all_groups(self, memory: torch.Tensor, num_groups: int, topk: int) -> torch.Tensor:
+        """(G, B, k) indices of each group's top-k tokens by max class logit, all groups in three batched
+        products instead of 3 x G small ones (training only: the scores just rank, so no graph is kept).
+
+        The LayerNorm's affine is folded into the class head: (n * gamma + beta) W^T + b
+        = n (W diag gamma)^T + (W beta + b), so the normalised (G, B*S, C) tokens are touched once.
+        """
+        batch, tokens, dim = memory.shape
+        groups = range(num_groups)
+        weight = torch.stack([self.enc_output[g].weight for g in groups]).transpose(1, 2)
+        bias = torch.stack([self.enc_output[g].bias for g in groups])[:, None]
+        flat = memory.reshape(1, batch * tokens, dim).expand(num_groups, -1, -1)
+        normed = F.layer_norm(torch.baddbmm(bias, flat, weight), (dim,), eps=self.enc_output_norm[0].eps)
+        gamma = torch.stack([self.enc_output_norm[g].weight for g in groups])
+        beta = torch.stack([self.enc_output_norm[g].bias for g in groups])
+        class_weight = torch.stack([self.enc_out_class_embed[g].weight for g in groups])
+        class_bias = torch.stack([self.enc_out_class_embed[g].bias for g in groups])
+        folded_bias = class_bias + torch.bmm(class_weight, beta[..., None]).squeeze(-1)
+        scores = torch.baddbmm(folded_bias[:, None], normed, (class_weight * gamma[:, None]).transpose(1, 2))
+        best = scores.max(-1)[0].view(num_groups, batch, tokens)
+        return torch.topk(best, topk, dim=2)[1]
+
+    def _heads_all_groups(self, selected: torch.Tensor, num_groups: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, G*k, C) selected tokens, group-major -> box deltas (B, G*k, 4) and logits (B, G*k, classes).
+
+        Each group's projection, LayerNorm, box MLP and class head on its own k tokens, as one batched
+        product per layer over the stacked weights: the same values and gradients as 13 x 6 small ones.
+        """
+        batch, total, dim = selected.shape
+        groups = range(num_groups)
+        x = selected.view(batch, num_groups, total // num_groups, dim).transpose(0, 1).flatten(1, 2)
+
+        def linear(modules: list[nn.Linear], inputs: torch.Tensor) -> torch.Tensor:
+            weight = torch.stack([m.weight for m in modules]).transpose(1, 2)
+            return torch.baddbmm(torch.stack([m.bias for m in modules])[:, None], inputs, weight)
+
+        norms = [self.enc_output_norm[g] for g in groups]
+        x = F.layer_norm(linear([self.enc_output[g] for g in groups], x), (dim,), eps=norms[0].eps)
+        x = (
+            x * torch.stack([n.weight for n in norms])[:, None]
+            + torch.stack([n.bias for n in norms])[:, None]
+        )
+        logits = linear([self.enc_out_class_embed[g] for g in groups], x)
+        hidden = x
+        depth = len(self.enc_out_bbox_embed[0].layers)
+        for index in range(depth):
+            hidden = linear([self.enc_out_bbox_embed[g].layers[index] for g in groups], hidden)
+            if index < depth - 1:
+                hidden = torch.relu(hidden)
+
+        def ungroup(y: torch.Tensor) -> torch.Tensor:
+            return (
+                y.view(num_groups, batch, total // num_groups, -1).transpose(0, 1).reshape(batch, total, -1)
+            )
+
+        return ungroup(hidden), ungroup(logits)
 
     def _project(self, group: int, tokens: torch.Tensor) -> torch.Tensor:
         """The row-wise memory -> proposal-feature map of one group: LayerNorm(Linear(tokens))."""
@@ -114,10 +176,10 @@ class Transformer(nn.Module):
         query_feat: torch.Tensor,
         refpoint_embed: torch.Tensor,
         num_groups: int,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
         """memory (B, S, C); query_feat (G*k, C) and refpoint_embed (G*k, 4) for the groups in use.
 
-        Returns hs (L, B, G*k, C), the reference boxes (B, G*k, 4), encoder logits and boxes.
+        Returns hs (L tensors (B, G*k, C)), the reference boxes (B, G*k, 4), encoder logits and boxes.
         """
         batch = memory.shape[0]
         selected, enc_logits, enc_boxes = self.select_queries(memory, spatial_shapes, num_groups)

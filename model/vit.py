@@ -71,8 +71,11 @@ class CAEAttention(nn.Module):
             q, k, v = qkv[..., :dim], qkv[..., dim : 2 * dim], qkv[..., 2 * dim :]
             return self.proj(FusedAttention.apply(q, k, v, self.num_heads, self.scale))
         qkv = qkv.reshape(batch, tokens, 3, self.num_heads, dim // self.num_heads).permute(2, 0, 3, 1, 4)
-        # An explicit scale keeps the exported graph from computing 1/sqrt(d) from runtime shapes.
-        out = scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], self.scale)
+        # unbind, not qkv[i]: the backward of three selects fills three zero tensors of the whole qkv and
+        # adds them; unbind's backward stacks once. An explicit scale keeps the exported graph from
+        # computing 1/sqrt(d) from runtime shapes.
+        q, k, v = qkv.unbind(0) if torch.is_grad_enabled() else (qkv[0], qkv[1], qkv[2])
+        out = scaled_dot_product_attention(q, k, v, self.scale)
         return self.proj(out.transpose(1, 2).reshape(batch, tokens, dim))
 
 

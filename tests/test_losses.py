@@ -9,7 +9,15 @@ import torch
 import torch.nn.functional as F
 
 from model.geometry import rot6d_to_matrix
-from training.losses import LossConfig, SetCriterion, adds_distance, ia_bce_loss, oks_center_loss
+from training.losses import (
+    LossConfig,
+    SetCriterion,
+    adds_distance,
+    ia_bce_loss,
+    nearest_model_point,
+    nearest_neighbour_index,
+    oks_center_loss,
+)
 from training.matcher import HungarianMatcher
 
 P = 64  # model points per object in these tests (512 in training)
@@ -190,3 +198,75 @@ def test_no_targets_gives_only_the_negative_class_loss():
     expected = (0.5**2 * -F.logsigmoid(-torch.zeros(1))).item() * out["pred_logits"].numel()
     assert math.isclose(float(result.terms["class"]), expected, rel_tol=1e-5)
     assert all(float(v) == 0 for k, v in result.terms.items() if k != "class")
+
+
+def _pose_outputs(targets, num_queries=4, group_detr=3, layers=3, seed=5):
+    """Random differentiable pose outputs for `layers` decoder layers (the last one first, as the network)."""
+    g = torch.Generator().manual_seed(seed)
+    B, Q = len(targets), num_queries * group_detr
+    leaves, sets = [], []
+    for _ in range(layers):
+        rot6d = torch.randn(B, Q, 6, generator=g, requires_grad=True)
+        translations = (
+            torch.rand(B, Q, 3, generator=g) * 0.1 + torch.tensor([0.0, 0.0, 0.6])
+        ).requires_grad_()
+        leaves += [rot6d, translations]
+        sets.append(
+            {
+                "pred_logits": torch.randn(B, Q, 3, generator=g),
+                "pred_boxes": torch.rand(B, Q, 4, generator=g) * 0.3 + 0.2,
+                "pred_centers": torch.rand(B, Q, 2, generator=g),
+                "pred_log_depth": torch.rand(B, Q, generator=g),
+                "pred_rotations": rot6d_to_matrix(rot6d),
+                "pred_translations": translations,
+            }
+        )
+    outputs = dict(sets[0])
+    outputs["aux_outputs"] = sets[1:]
+    return outputs, sets, leaves
+
+
+def test_batched_adds_equals_a_brute_force_reference_in_value_and_gradient():
+    """The k-d tree search over all layers at once against cdist + min per pair, layer by layer, float64."""
+    targets = _targets(num_objects=(3, 2), seed=4)
+    outputs, sets, leaves = _pose_outputs(targets)
+    weights = {f"{term}_weight": 0.0 for term in ("class", "box", "giou", "center", "depth")}
+    result = _criterion(**weights)(outputs, targets)
+    optimised = torch.autograd.grad(result.total, leaves, retain_graph=True)
+
+    matcher, num_boxes, reference_terms = HungarianMatcher(), 5 * 3, []
+    for out in sets:
+        total = torch.zeros((), dtype=torch.float64)
+        for b, (queries, objects) in enumerate(matcher(out, targets, 3)):
+            for q, i in zip(queries.tolist(), objects.tolist(), strict=True):
+                points = targets[b]["points"][i].double()
+                gt = points @ targets[b]["rotations"][i].double().T + targets[b]["translations"][i].double()
+                pred_R, pred_t = out["pred_rotations"][b, q].double(), out["pred_translations"][b, q].double()
+                total = total + torch.cdist(gt, points @ pred_R.T + pred_t).min(-1).values.mean()
+        reference_terms.append(total / num_boxes)
+    reference = torch.autograd.grad(30.0 * sum(reference_terms), leaves)
+
+    for name, expected in zip(("adds", "adds_0", "adds_1"), reference_terms, strict=True):
+        assert torch.allclose(result.terms[name].double(), expected, rtol=1e-5, atol=1e-7), name
+    for got, expected in zip(optimised, reference, strict=True):
+        assert torch.allclose(got.double(), expected.double(), rtol=1e-4, atol=1e-6)
+
+
+def test_kd_tree_search_finds_the_same_neighbours_as_the_matrix_product():
+    g = torch.Generator().manual_seed(6)
+    model_points = torch.rand(3, P, 3, generator=g) - 0.5
+    instance = torch.tensor([2, 0, 2, 1, 0])
+    queries = torch.rand(5, P, 3, generator=g) - 0.5
+    tree = nearest_model_point(queries, model_points, instance)
+    assert torch.equal(tree, nearest_neighbour_index(queries, model_points[instance]))
+    brute = torch.cdist(queries.double(), model_points[instance].double()).argmin(-1)
+    assert torch.equal(tree, brute)
+
+
+def test_a_diverged_prediction_does_not_break_the_search():
+    targets = _targets(num_objects=(1,))
+    R = torch.eye(3)[None].repeat(2, 1, 1)
+    t = torch.tensor([[float("nan"), 0.0, 0.6], [0.0, 0.0, float("inf")]])
+    gt_R, gt_t = targets[0]["rotations"].repeat(2, 1, 1), targets[0]["translations"].repeat(2, 1)
+    d = adds_distance(R, t, gt_R, gt_t, targets[0]["points"], instance=torch.tensor([0, 0]))
+    assert d.shape == (2,) and not torch.isfinite(d).any()

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
@@ -106,9 +107,12 @@ def oks_center_loss(
     return (1 - torch.exp(-d2 / (2 * sigma**2 * area.clamp(min=1e-12)))).sum()
 
 
-# Instances per nearest-neighbour block: 8 x (512 x 512) float32 distances = 8 MiB stay in the CPU cache
+# Instances per nearest-neighbour block: 8 x (512 x 512) float32 distances = 8 MiB stay in the cache
 # between the matrix product and the argmin; one (n, P, P) block for all n is 2.5x slower (memory-bound).
 NEAREST_CHUNK = 8
+# Queries beyond this many metres from the model are clipped before the k-d tree search (a diverged
+# prediction's NaN or infinity has no nearest point; its distance, computed with gradient, stays non-finite).
+FAR_QUERY_M = 1e6
 
 
 def nearest_neighbour_index(queries: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
@@ -129,21 +133,58 @@ def nearest_neighbour_index(queries: torch.Tensor, candidates: torch.Tensor) -> 
         return nearest
 
 
-def adds_distance(
-    pred_R: torch.Tensor, pred_t: torch.Tensor, gt_R: torch.Tensor, gt_t: torch.Tensor, points: torch.Tensor
+def nearest_model_point(
+    queries: torch.Tensor, model_points: torch.Tensor, instance: torch.Tensor
 ) -> torch.Tensor:
-    """ADD-S per instance (n,): for each ground-truth model point, the distance to the nearest predicted one.
+    """(n, P, 3) queries, (m, M, 3) model points, (n,) instance of each query set -> (n, P) nearest index.
 
-    R (n, 3, 3), t (n, 3), points (n, P, 3) in the model frame (metres). The nearest neighbour is searched
-    without gradient and the gradient flows through the chosen pairs only, which is the gradient of the min,
-    at P x 3 memory instead of P x P. The search runs relative to the predicted translation (distances do not
-    change under a common shift), which keeps the squared norms of the expanded distance small.
+    Query set i is searched among the points of instance `instance[i]`. On the CPU one k-d tree per
+    instance serves all of its query sets (every group and decoder layer matched to it): O(P log M) per set
+    instead of the P x M distance matrix, exact (float64 distances). Elsewhere the blocked matrix product.
     """
-    rotated = points @ pred_R.transpose(-1, -2)
-    pred_points = rotated + pred_t[:, None, :]
-    gt_points = points @ gt_R.transpose(-1, -2) + gt_t[:, None, :]
-    nearest = nearest_neighbour_index(gt_points - pred_t[:, None, :], rotated)
-    matched = torch.gather(pred_points, 1, nearest[..., None].expand(-1, -1, 3))
+    if queries.device.type != "cpu":
+        return nearest_neighbour_index(queries, model_points[instance])
+    from scipy.spatial import cKDTree
+
+    with torch.no_grad():
+        found = np.asarray(queries.detach().to(torch.float64).numpy())
+        found = np.clip(np.nan_to_num(found, nan=0.0), -FAR_QUERY_M, FAR_QUERY_M)
+        points = model_points.detach().to(torch.float64).numpy()
+        instances = instance.numpy()
+        nearest = np.empty(queries.shape[:2], dtype=np.int64)
+        workers = max(1, torch.get_num_threads())
+        for index in np.unique(instances):
+            rows = np.flatnonzero(instances == index)
+            _, hits = cKDTree(points[index]).query(found[rows].reshape(-1, 3), k=1, workers=workers)
+            nearest[rows] = hits.reshape(len(rows), -1)
+        return torch.from_numpy(np.minimum(nearest, model_points.shape[1] - 1))
+
+
+def adds_distance(
+    pred_R: torch.Tensor,
+    pred_t: torch.Tensor,
+    gt_R: torch.Tensor,
+    gt_t: torch.Tensor,
+    points: torch.Tensor,
+    instance: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """ADD-S per pair (n,): for each ground-truth model point, the distance to the nearest predicted one.
+
+    R (n, 3, 3), t (n, 3) in metres; points (n, P, 3) in the model frame, or (m, P, 3) with `instance` (n,)
+    naming each pair's row (pairs of one object then share one search structure). The nearest neighbour is
+    searched without gradient, in the model frame of the prediction (|R y + t - x| = |y - R^T (x - t)|
+    for a rotation R), and the gradient flows through the chosen pairs only: the gradient of the min, at
+    P x 3 memory instead of P x P.
+    """
+    if instance is None:
+        instance = torch.arange(points.shape[0], device=points.device)
+    pair_points = points[instance]
+    gt_points = pair_points @ gt_R.transpose(-1, -2) + gt_t[:, None, :]
+    with torch.no_grad():
+        queries = (gt_points - pred_t[:, None, :]) @ pred_R
+    nearest = nearest_model_point(queries, points, instance)
+    chosen = torch.gather(pair_points, 1, nearest[..., None].expand(-1, -1, 3))
+    matched = chosen @ pred_R.transpose(-1, -2) + pred_t[:, None, :]
     return (matched - gt_points).norm(dim=-1).mean(-1)
 
 
@@ -171,9 +212,23 @@ class SetCriterion(torch.nn.Module):
             sets += [(f"_{i}", aux, True) for i, aux in enumerate(outputs.get("aux_outputs", []))]
         if self.config.enc_loss and "enc_outputs" in outputs:
             sets.append(("_enc", outputs["enc_outputs"], False))
-        for suffix, out, with_pose in sets:
+        per_set: list[dict[str, torch.Tensor]] = []
+        adds_inputs: list[tuple[torch.Tensor, ...]] = []
+        for _, out, with_pose in sets:
             assignment = self.matcher(out, targets, group_detr)
-            losses = self._set_losses(out, targets, assignment, num_boxes, with_pose, input_hw)
+            per_set.append(self._set_losses(out, targets, assignment, num_boxes, with_pose, input_hw))
+            if with_pose and self.config.adds_weight:
+                adds_inputs.append(self._adds_inputs(out, targets, assignment))
+        if adds_inputs:
+            # One batched ADD-S for all pose layers: each object's search structure serves every layer.
+            model_points = torch.cat([t["points"] for t in targets]).to(outputs["pred_logits"].device).float()
+            columns = [torch.cat(column) for column in zip(*adds_inputs, strict=True)]
+            distances = adds_distance(*columns[:4], model_points, instance=columns[4])
+            sums = distances.split([len(inputs[4]) for inputs in adds_inputs])
+            pose_sets = [losses for losses, (_, _, pose) in zip(per_set, sets, strict=True) if pose]
+            for losses, part in zip(pose_sets, sums, strict=True):
+                losses["adds"] = part.sum() / num_boxes
+        for (suffix, _, _), losses in zip(sets, per_set, strict=True):
             terms.update({name + suffix: value for name, value in losses.items()})
         total = sum(self.config.weight(name.split("_")[0]) * value for name, value in terms.items())
         return LossResult(total=total, terms=terms)
@@ -230,13 +285,27 @@ class SetCriterion(torch.nn.Module):
             tgt_depth = gather_targets("log_depth").to(device).float()
             loss = F.smooth_l1_loss(pred_depth, tgt_depth, beta=cfg.depth_beta, reduction="sum")
             losses["depth"] = loss / num_boxes
-        if cfg.adds_weight:
-            distances = adds_distance(
-                out["pred_rotations"][image_idx, query_idx].float(),
-                out["pred_translations"][image_idx, query_idx].float(),
-                gather_targets("rotations").to(device).float(),
-                gather_targets("translations").to(device).float(),
-                gather_targets("points").to(device).float(),
-            )
-            losses["adds"] = distances.sum() / num_boxes
         return losses
+
+    @staticmethod
+    def _adds_inputs(
+        out: dict, targets: list[dict[str, torch.Tensor]], assignment: list[Assignment]
+    ) -> tuple[torch.Tensor, ...]:
+        """Per matched pair: predicted R and t, ground-truth R and t, and the object's row in the batch."""
+        device = out["pred_rotations"].device
+        image_idx = torch.cat([torch.full_like(q, i) for i, (q, _) in enumerate(assignment)]).to(device)
+        query_idx = torch.cat([q for q, _ in assignment]).to(device)
+        offsets = [0]
+        for target in targets[:-1]:
+            offsets.append(offsets[-1] + len(target["points"]))
+        instance = torch.cat([tgt + offset for (_, tgt), offset in zip(assignment, offsets, strict=True)])
+        pairs = list(zip(targets, assignment, strict=True))
+        gt_R = torch.cat([t["rotations"][tgt.to(t["rotations"].device)] for t, (_, tgt) in pairs])
+        gt_t = torch.cat([t["translations"][tgt.to(t["translations"].device)] for t, (_, tgt) in pairs])
+        return (
+            out["pred_rotations"][image_idx, query_idx].float(),
+            out["pred_translations"][image_idx, query_idx].float(),
+            gt_R.to(device).float(),
+            gt_t.to(device).float(),
+            instance.to(device),
+        )

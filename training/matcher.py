@@ -34,11 +34,13 @@ class MatcherConfig:
 
 
 def focal_class_cost(logits: torch.Tensor, labels: torch.Tensor, alpha: float, gamma: float) -> torch.Tensor:
-    """(Q, C) logits, (n,) labels -> (Q, n): the focal loss of calling the query positive minus negative."""
-    prob = logits.sigmoid()
+    """(Q, C) logits, (n,) labels -> (Q, n): the focal loss of calling the query positive minus negative.
+
+    Computed on the n target columns only (the same numbers as on all C columns, then indexed)."""
+    prob = logits[:, labels].sigmoid()
     neg_cost = (1 - alpha) * prob.pow(gamma) * -(1 - prob + 1e-8).log()
     pos_cost = alpha * (1 - prob).pow(gamma) * -(prob + 1e-8).log()
-    return pos_cost[:, labels] - neg_cost[:, labels]
+    return pos_cost - neg_cost
 
 
 class HungarianMatcher:
