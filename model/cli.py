@@ -68,12 +68,19 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         "or CUDA; TensorRT cannot load it): see the latency table of the README",
     )
     parser.add_argument(
+        "--quantize",
+        choices=("int8",),
+        help="int8: static INT8 (QDQ) quantisation of the encoder and projector, calibrated on the frames of "
+        "--calibration DATA (model/quantize.py); decoder, heads and decoding stay float32",
+    )
+    parser.add_argument(
         "--save-inference-checkpoint",
         type=Path,
         metavar="PT",
         help="also write the deployable checkpoint of --weights: query group 0 only, float16 storage",
     )
-    # `--validate DATA` (the engine scored against its checkpoint) is added by training/export_command.py.
+    # `--validate DATA` (the engine scored against its checkpoint) and `--calibration DATA` (the frames of
+    # --quantize) are added by training/export_command.py: they read datasets.
     parser.set_defaults(run=run_export)
 
 
@@ -147,6 +154,11 @@ def run_export(args: argparse.Namespace) -> int:
         raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
     if args.score_threshold is not None:
         score_threshold_text(args.score_threshold)  # a bad value fails before the export
+    calibration = getattr(args, "calibration_frames", None)
+    if args.quantize and calibration is None:
+        raise ConfigError(f"--quantize {args.quantize} needs calibration frames: give --calibration DATA")
+    if args.quantize and args.fp16_weights:
+        raise ConfigError("--fp16-weights stores float weights; an --quantize int8 engine stores int8 ones")
     model, checkpoint = _model_from_args(args)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
@@ -154,9 +166,10 @@ def run_export(args: argparse.Namespace) -> int:
         if checkpoint
         else "untrained-random-init"
     )
+    float_output = args.output.with_name(args.output.name + ".float32.tmp") if args.quantize else args.output
     path = export_onnx(
         model,
-        args.output,
+        float_output,
         input_hw,
         model_version=version,
         native_layer_norm=args.native_layernorm,
@@ -165,16 +178,29 @@ def run_export(args: argparse.Namespace) -> int:
         score_threshold=args.score_threshold,
         fused_attention=args.fused_attention,
     )
+    if args.quantize:
+        path = _quantize(path, args.output, calibration, model.config, input_hw)
     if args.save_inference_checkpoint is not None:
         _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
     missing = unsupported_ops(path)
+    precision = args.quantize or "float32"
     print(
         f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB,"
-        f" input {input_hw[0]}x{input_hw[1]}, version {version})"
+        f" input {input_hw[0]}x{input_hw[1]}, {precision}, version {version})"
     )
     if missing and not args.native_layernorm:
         print(f"warning: ops TensorRT 8.5 lacks: {', '.join(sorted(missing))}")
     return 0
+
+
+def _quantize(float_path: Path, output: Path, calibration, config, input_hw: tuple[int, int]) -> Path:
+    """The INT8 engine of a float32 export, calibrated on `calibration(input_hw, mean, std)`'s feeds."""
+    from model.quantize import quantize_engine
+
+    try:
+        return quantize_engine(float_path, output, calibration(input_hw, config.image_mean, config.image_std))
+    finally:
+        float_path.unlink(missing_ok=True)
 
 
 def run_set_threshold(args: argparse.Namespace) -> int:

@@ -51,6 +51,8 @@ from model.onnx_contract import (
     INPUT_NAMES,
     OBJECT_METADATA_KEYS,
     OUTPUT_NAMES,
+    PRECISION_FLOAT32,
+    PRECISION_KEY,
     SCORE_THRESHOLD_KEY,
     metadata_key,
     require_tinypose_engine,
@@ -291,6 +293,7 @@ def export_onnx(
     proto = onnx.load(str(tmp))
     metadata = export_metadata(config, model_version, objects, score_threshold)
     metadata[metadata_key("attention")] = "fused" if fused_attention else "standard"
+    metadata[PRECISION_KEY] = PRECISION_FLOAT32
     for key, value in metadata.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value

@@ -33,6 +33,12 @@ OBJECT_METADATA_KEYS: tuple[str, ...] = ("obj_ids", "object_box_min_m", "object_
 SCORE_THRESHOLD_KEY = "tinypose.score_threshold"
 # The score threshold of a request that names none, for an engine without `tinypose.score_threshold`.
 DEFAULT_SCORE_THRESHOLD = 0.5
+# The arithmetic of the engine's heavy layers: float32, or int8 (static QDQ quantisation, model/quantize.py).
+# An engine without the key is float32 (engines exported before the key existed).
+PRECISION_KEY = "tinypose.precision"
+PRECISION_FLOAT32 = "float32"
+PRECISION_INT8 = "int8"
+PRECISIONS: tuple[str, ...] = (PRECISION_FLOAT32, PRECISION_INT8)
 
 
 def metadata_key(name: str) -> str:
@@ -64,7 +70,8 @@ class EngineMetadata:
 
     The object fields are None for an engine exported without object metadata (e.g. random init); when
     present they hold one entry per class index. `score_threshold` is the engine's default: what a request
-    that names no threshold gets (`tinypose.score_threshold`, else DEFAULT_SCORE_THRESHOLD).
+    that names no threshold gets (`tinypose.score_threshold`, else DEFAULT_SCORE_THRESHOLD). `precision` is
+    `tinypose.precision` (float32 or int8; float32 where absent).
     """
 
     model_name: str
@@ -80,6 +87,7 @@ class EngineMetadata:
     object_boxes: tuple[ObjectBox, ...] | None = None
     diameters_m: tuple[float, ...] | None = None
     score_threshold: float = DEFAULT_SCORE_THRESHOLD
+    precision: str = PRECISION_FLOAT32
 
     def obj_id(self, class_id: int) -> int | None:
         """The BOP object id of a class index, or None when the engine does not know it."""
@@ -136,6 +144,11 @@ def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
             score_threshold = math.nan
         if not 0.0 <= score_threshold <= 1.0:
             raise CheckpointError(path, f"metadata {SCORE_THRESHOLD_KEY} must be a number in [0, 1]")
+    precision = props.get(PRECISION_KEY, PRECISION_FLOAT32)
+    if precision not in PRECISIONS:
+        raise CheckpointError(
+            path, f"metadata {PRECISION_KEY} is {precision!r}, expected one of {', '.join(PRECISIONS)}"
+        )
     return EngineMetadata(
         model_name=props.get(metadata_key("model_name"), Path(str(path)).stem),
         model_version=props.get(metadata_key("model_version"), "0"),
@@ -150,6 +163,7 @@ def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
         object_boxes=object_boxes,
         diameters_m=diameters,
         score_threshold=score_threshold,
+        precision=precision,
     )
 
 

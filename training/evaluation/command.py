@@ -222,9 +222,11 @@ def validate_onnx_against_torch(
     """Evaluate the ONNX engine and the checkpoint it came from on one split (ADD-S AUC, mean over objects).
 
     Raises `model.errors.CheckpointError` when the engine scores more than `max_drop` AUC points below
-    PyTorch. Returns {"torch": auc, "onnx": auc, "drop": torch - onnx}. Used by `tinypose export --validate`.
+    PyTorch; the message names the engine's precision (float32 or int8, from its metadata). Returns
+    {"torch": auc, "onnx": auc, "drop": torch - onnx}. Used by `tinypose export --validate`.
     """
     from model.errors import CheckpointError
+    from model.onnx_contract import parse_metadata
     from training.evaluation import predictors
     from training.evaluation.data import load_evaluation_data
     from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
@@ -233,6 +235,9 @@ def validate_onnx_against_torch(
     config = EvaluationConfig(bop=False)
     torch_predictor = predictors.TorchPredictor(weights, dataset.obj_ids, ema=ema)
     onnx_predictor = predictors.OnnxPredictor(onnx_path, torch_predictor.obj_ids)
+    precision = parse_metadata(
+        onnx_predictor.session.get_modelmeta().custom_metadata_map, onnx_path
+    ).precision
     scores = {}
     for name, predictor in (("torch", torch_predictor), ("onnx", onnx_predictor)):
         predictions = predictors.predict_records(predictor, dataset.records)
@@ -243,7 +248,7 @@ def validate_onnx_against_torch(
     if scores["drop"] > max_drop:
         raise CheckpointError(
             onnx_path,
-            f"ADD-S AUC {scores['onnx']:.2f} is {scores['drop']:.2f} points below PyTorch's "
-            f"{scores['torch']:.2f} on {split} (allowed {max_drop})",
+            f"{precision} engine's ADD-S AUC {scores['onnx']:.2f} is {scores['drop']:.2f} points below "
+            f"PyTorch's {scores['torch']:.2f} on {split} (allowed {max_drop})",
         )
     return scores
