@@ -127,7 +127,7 @@ def test_the_service_answers_with_the_pinned_accuracy(heldout_root, heldout_meas
 
 @pytest.mark.slow
 def test_sample_frame_is_regenerated_by_its_seed_and_scored(tmp_path, ycb_textured_models):
-    """The README's sample frame comes from SAMPLE_CONFIG (training/evaluation/heldout.py): same objects and poses, and it is scored."""
+    """The README's sample frame comes from heldout.SAMPLE_CONFIG: same objects and poses, and scored."""
     import numpy as np
 
     from training.evaluation.heldout import sample_frame_report
