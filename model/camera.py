@@ -147,27 +147,31 @@ class Letterboxed:
 
 def letterbox(image: np.ndarray, K: np.ndarray, dst_hw: tuple[int, int]) -> Letterboxed:
     """Fit an RGB frame and its intrinsics into the network input size (the one shared entry point)."""
-    A, _ = letterbox_transform(image.shape[:2], dst_hw)
-    interpolation = "area" if A[0, 0] < 1.0 else "linear"
-    if interpolation == "area":
+    import cv2
+
+    A, content_hw = letterbox_transform(image.shape[:2], dst_hw)
+    if A[0, 0] < 1.0:
         # INTER_AREA is only implemented by resize; resize then paste keeps the same A exactly.
-        warped = _resize_and_pad(image, A, dst_hw)
+        content = cv2.resize(image, content_hw[::-1], interpolation=cv2.INTER_AREA)
+        warped = _paste_into_canvas(content.reshape(*content_hw, *image.shape[2:]), A, dst_hw)
+    elif A[0, 0] == 1.0 and A[1, 1] == 1.0:
+        # A frame that fits at scale 1 (640x480 into 640x640) only moves by whole pixels: a copy gives the
+        # warp's pixels without resampling.
+        warped = _paste_into_canvas(image, A, dst_hw)
     else:
-        warped = warp_image(image, A, dst_hw, interpolation=interpolation)
+        warped = warp_image(image, A, dst_hw, interpolation="linear")
     return Letterboxed(image=warped, intrinsics=transform_intrinsics(as_intrinsics(K), A), transform=A)
 
 
-def _resize_and_pad(image: np.ndarray, A: np.ndarray, dst_hw: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    src_h, src_w = image.shape[:2]
-    new_w, new_h = round(A[0, 0] * src_w), round(A[1, 1] * src_h)
+def _paste_into_canvas(content: np.ndarray, A: np.ndarray, dst_hw: tuple[int, int]) -> np.ndarray:
+    """`content` (already at A's scale) at A's whole-pixel offset in a canvas of the padding colour."""
+    new_h, new_w = content.shape[:2]
     pad_x, pad_y = int(A[0, 2]), int(A[1, 2])
-    out = np.empty((int(dst_hw[0]), int(dst_hw[1]), *image.shape[2:]), dtype=image.dtype)
-    out[...] = np.asarray(LETTERBOX_PAD_RGB[: image.shape[2]] if image.ndim == 3 else LETTERBOX_PAD_RGB[0])
-    out[pad_y : pad_y + new_h, pad_x : pad_x + new_w] = cv2.resize(
-        image, (new_w, new_h), interpolation=cv2.INTER_AREA
-    ).reshape(new_h, new_w, *image.shape[2:])
+    out = np.empty((int(dst_hw[0]), int(dst_hw[1]), *content.shape[2:]), dtype=content.dtype)
+    out[...] = np.asarray(
+        LETTERBOX_PAD_RGB[: content.shape[2]] if content.ndim == 3 else LETTERBOX_PAD_RGB[0]
+    )
+    out[pad_y : pad_y + new_h, pad_x : pad_x + new_w] = content
     return out
 
 

@@ -234,27 +234,12 @@ def prepare_frame(
     """
     pre_scale = camera.scale_translate(1.0 / reduction, 1.0 / reduction)
     K_decoded = camera.transform_intrinsics(camera.as_intrinsics(K), pre_scale)
-    boxed = letterbox_frame(image_rgb, K_decoded, input_hw)
+    boxed = camera.letterbox(image_rgb, K_decoded, input_hw)
     if reduction != 1:
         boxed = camera.Letterboxed(boxed.image, boxed.intrinsics, boxed.transform @ pre_scale)
     tensor = np.empty((1, 3, *boxed.image.shape[:2]), dtype=np.float32)
     normalise_into(boxed.image, mean, std, tensor[0])
     return PreparedFrame(tensor, boxed.intrinsics.astype(np.float32)[None], boxed)
-
-
-def letterbox_frame(image_rgb: np.ndarray, K: np.ndarray, input_hw: tuple[int, int]) -> camera.Letterboxed:
-    """`camera.letterbox`, with its pixels; a frame that fits at scale 1 (640x480 into 640x640 or 512x640)
-    is copied into the padded canvas instead of resampled, since a whole-pixel shift moves no value."""
-    import cv2
-
-    A, content_hw = camera.letterbox_transform(image_rgb.shape[:2], input_hw)
-    if content_hw != image_rgb.shape[:2]:
-        return camera.letterbox(image_rgb, K, input_hw)
-    top, left = int(A[1, 2]), int(A[0, 2])
-    bottom, right = input_hw[0] - content_hw[0] - top, input_hw[1] - content_hw[1] - left
-    pad = tuple(int(value) for value in camera.LETTERBOX_PAD_RGB)
-    image = cv2.copyMakeBorder(image_rgb, top, bottom, left, right, cv2.BORDER_CONSTANT, value=pad)
-    return camera.Letterboxed(image, camera.transform_intrinsics(camera.as_intrinsics(K), A), A)
 
 
 @functools.lru_cache(maxsize=8)

@@ -54,6 +54,17 @@ def test_letterbox_round_trips_boxes_and_pads_with_the_mean_colour():
     np.testing.assert_allclose(boxed.boxes_to_original(in_network), box, atol=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("src", "dst"), [((480, 640), (640, 640)), ((480, 640), (512, 640)), ((240, 320), (256, 320))]
+)
+def test_letterbox_at_scale_one_copies_exactly_the_warps_pixels(src, dst):
+    image = np.random.default_rng(3).integers(0, 256, (*src, 3), dtype=np.uint8)
+    boxed = camera.letterbox(image, camera.intrinsics_from_params(500, 500, 320, 240), dst)
+    A, _ = camera.letterbox_transform(src, dst)
+    assert boxed.transform[0, 0] == boxed.transform[1, 1] == 1.0
+    np.testing.assert_array_equal(boxed.image, camera.warp_image(image, A, dst, interpolation="linear"))
+
+
 @pytest.mark.parametrize("allocentric", [True, False])
 def test_pose_encoding_round_trips_for_any_camera_and_size(allocentric):
     rng = np.random.default_rng(1)
