@@ -30,6 +30,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import httpx
 
@@ -67,13 +68,14 @@ def resident_mib(pid: int) -> float:
     return float("nan")
 
 
-def start_server(model: Path, extra: list[str]) -> tuple[subprocess.Popen, str]:
+def start_server(model: Path, extra: list[str], log: IO | None = None) -> tuple[subprocess.Popen, str]:
+    """`tinypose serve` on a free port of 127.0.0.1 once /readyz answers; its output to `log` if given."""
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
     command = [sys.executable, "-c", ROOM_CLI, "service.cli", "serve", "--model", str(model), "--host",
                "127.0.0.1", "--port", str(port), "--log-level", "warning", *extra]  # fmt: skip
-    process = subprocess.Popen(command, cwd=REPO)
+    process = subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT if log else None)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:

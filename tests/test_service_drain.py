@@ -1,17 +1,20 @@
 """Graceful shutdown: SIGTERM drains (new work 503, /readyz unready, what is inside answered), then exits.
 
 The app-level checks run in-process on the contract graph; the signal test runs a real `tinypose serve`
-subprocess on 127.0.0.1 with the exported engine under the load generator at concurrency 4.
+subprocess on 127.0.0.1 with the exported engine under the load generator at concurrency 4, and checks the
+clients' answers against the server's access log.
 """
 
 from __future__ import annotations
 
 import asyncio
 import http.client
+import re
 import signal
 import socket
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -103,18 +106,32 @@ def _get_status(port: int, path: str) -> int | None:
         connection.close()
 
 
+def _access_log_counts(log_text: str) -> Counter:
+    """Responses the server started for POST /predict, by status, from uvicorn's access log."""
+    return Counter(re.findall(r'"POST /predict HTTP/1\.1" (\d{3})', log_text))
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(180)
 def test_sigterm_under_load_answers_every_request_before_the_listener_closes(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> None:
-    """SIGTERM at concurrency 4: every request gets a 200 or a clean 503; afterwards connections are refused.
+    """SIGTERM at concurrency 4: every request the server read is answered; then connections are refused.
 
     A request whose body is held back across the signal keeps the drain open: /readyz must say 503 while it
     is inside, and the request must still be answered 200 once its body arrives.
+
+    What counts as lost is decided against the server's own access log: every response it started must have
+    reached the client with the same status. A connection the kernel queued at the instant the listener
+    closed is reset without the server ever reading its request (TCP offers no way around it; a preStop
+    delay keeps real traffic away from that instant), so resets and refusals are allowed only when the
+    counts match, which proves those requests were never read.
     """
     engine = session_engine(tmp_path_factory)
-    process, url = start_server(engine, ["--providers", "CPUExecutionProvider", "--log-level", "info"])
+    log_path = tmp_path_factory.mktemp("serve") / "serve.log"
+    with log_path.open("w") as log:
+        serve_args = ["--providers", "CPUExecutionProvider", "--log-level", "info"]
+        process, url = start_server(engine, serve_args, log)
     port = urlparse(url).port
     frame = synthetic_jpeg()
     body, content_type = encode_predict_body(frame, INTRINSICS)
@@ -155,7 +172,13 @@ def test_sigterm_under_load_answers_every_request_before_the_listener_closes(
             process.kill()
             process.wait(timeout=10)
     assert returncode in (0, -signal.SIGTERM)  # uvicorn re-raises the signal it handled
+    log_text = log_path.read_text()
+    assert "Drained in" in log_text, log_text[-2000:]  # nothing was left in flight when the listener closed
     (report,) = reports
-    lost = {k: v for k, v in report.errors_by_status.items() if k not in ("503", "ConnectionRefusedError")}
-    assert not lost, f"requests lost at shutdown: {report.errors_by_status}"
     assert report.requests >= 4, report  # answered 200 under load before and during the drain
+    served = _access_log_counts(log_text)
+    received = Counter({"200": report.requests + 1, "503": report.errors_by_status.get("503", 0)})  # +1: held
+    assert served == received, f"server answered {dict(served)}, clients received {dict(received)}"
+    never_read = ("ConnectionRefusedError", "ConnectionResetError", "RemoteDisconnected", "BrokenPipeError")
+    other = {k: v for k, v in report.errors_by_status.items() if k != "503" and k not in never_read}
+    assert not other, f"unexpected client errors at shutdown: {report.errors_by_status}"
