@@ -29,7 +29,7 @@ lint: venv-dev
 	$(BIN)/ruff format --check .
 
 test: venv-dev lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 openapi: venv-dev
 	$(BIN)/tinypose openapi --output openapi.yaml
