@@ -34,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 PATHS: tuple[str, ...] = ("eager", "standard", "fused", "int8")
 PATH_NAMES = {
     "eager": "eager PyTorch",
-    "standard": "onnxruntime, standard graph (TensorRT-compatible)",
-    "fused": "onnxruntime, fused attention (`--fused-attention`)",
+    "standard": "onnxruntime, standard graph (`--target tensorrt`)",
+    "fused": "onnxruntime, fused attention (`--target onnxruntime`, the default)",
     "int8": "onnxruntime, INT8 of the fused graph (`--quantize int8`)",
 }
 
@@ -172,7 +172,7 @@ def main() -> None:
                     model,
                     workdir / f"model_{height}x{width}_{name}.onnx",
                     (height, width),
-                    fused_attention=fused,
+                    target="onnxruntime" if fused else "tensorrt",
                 )
             engines["int8"] = quantize_engine(
                 engines["fused"],

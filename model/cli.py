@@ -52,9 +52,24 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         "names none (default: 0.5); change it later with `tinypose set-threshold`",
     )
     parser.add_argument(
+        "--target",
+        choices=("onnxruntime", "tensorrt"),
+        help="the runtime that will load the engine (default: onnxruntime). onnxruntime: for `tinypose "
+        "serve` on CPU (or CUDA); the encoder attention is onnxruntime's fused MultiHeadAttention, faster "
+        "there, which TensorRT cannot load. tensorrt: for Jetson, trtexec or onnxruntime's TensorRT "
+        "provider; the standard graph, only ops TensorRT 8.5 parses (checked at export). Both answer the "
+        "same; the metadata tinypose.attention says which (fused, standard)",
+    )
+    parser.add_argument(
+        "--fused-attention",
+        action="store_true",
+        help="deprecated: the same as --target onnxruntime, now the default",
+    )
+    parser.add_argument(
         "--native-layernorm",
         action="store_true",
-        help="keep ONNX LayerNormalization (needs TensorRT >= 8.6); by default it is written out",
+        help="keep ONNX LayerNormalization (with --target tensorrt it then needs TensorRT >= 8.6); by "
+        "default it is written out as elementwise ops, which onnxruntime fuses back",
     )
     parser.add_argument(
         "--fp16-weights",
@@ -62,16 +77,11 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         help="store the weights as float16 (half the file; computation stays float32)",
     )
     parser.add_argument(
-        "--fused-attention",
-        action="store_true",
-        help="write the encoder's attention as onnxruntime's fused MultiHeadAttention (onnxruntime on CPU "
-        "or CUDA; TensorRT cannot load it): see the latency table of the README",
-    )
-    parser.add_argument(
         "--quantize",
         choices=("int8",),
         help="int8: static INT8 (QDQ) quantisation of the encoder and projector, calibrated on the frames of "
-        "--calibration DATA (model/quantize.py); decoder, heads and decoding stay float32",
+        "--calibration DATA (model/quantize.py), for onnxruntime on CPU (not with --target tensorrt); "
+        "decoder, heads and decoding stay float32",
     )
     parser.add_argument(
         "--save-inference-checkpoint",
@@ -145,15 +155,37 @@ def _input_hw(args: argparse.Namespace, config) -> tuple[int, int]:
     return height, width
 
 
-def run_export(args: argparse.Namespace) -> int:
-    from model.export import export_onnx, score_threshold_text, unsupported_ops
+def export_target(args: argparse.Namespace) -> str:
+    """The --target of an export, honouring the deprecated --fused-attention (it prints why it is)."""
+    import sys
 
+    from model.export import DEFAULT_TARGET, TARGET_ONNXRUNTIME
+
+    if not getattr(args, "fused_attention", False):
+        return args.target or DEFAULT_TARGET
+    if args.target not in (None, TARGET_ONNXRUNTIME):
+        raise ConfigError(f"--fused-attention (deprecated) means --target onnxruntime; drop it for "
+                          f"--target {args.target}")  # fmt: skip
+    print("warning: --fused-attention is deprecated: --target onnxruntime is the default", file=sys.stderr)
+    return TARGET_ONNXRUNTIME
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from model.export import TARGET_TENSORRT, export_onnx, score_threshold_text
+
+    target = export_target(args)
     if args.save_inference_checkpoint is not None and args.weights is None:
         raise ConfigError("--save-inference-checkpoint needs --weights")
     if args.ema and args.weights is None:
         raise ConfigError("--ema picks the averaged weights of a checkpoint: give --weights")
     if args.score_threshold is not None:
         score_threshold_text(args.score_threshold)  # a bad value fails before the export
+    if args.quantize and target == TARGET_TENSORRT:
+        raise ConfigError(
+            f"--quantize {args.quantize} writes onnxruntime's CPU INT8 graph (uint8 activations), which "
+            "TensorRT does not take: export --target tensorrt in float32 and let TensorRT build its fp16 or "
+            "INT8 engine (trtexec --fp16 / --int8)"
+        )
     calibration = getattr(args, "calibration_frames", None)
     if args.quantize and calibration is None:
         raise ConfigError(f"--quantize {args.quantize} needs calibration frames: give --calibration DATA")
@@ -176,20 +208,19 @@ def run_export(args: argparse.Namespace) -> int:
         objects=checkpoint.metadata if checkpoint else None,
         fp16_weights=args.fp16_weights,
         score_threshold=args.score_threshold,
-        fused_attention=args.fused_attention,
+        target=target,
     )
     if args.quantize:
         path = _quantize(path, args.output, calibration, model.config, input_hw)
     if args.save_inference_checkpoint is not None:
         _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
-    missing = unsupported_ops(path)
     precision = args.quantize or "float32"
     print(
         f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB,"
-        f" input {input_hw[0]}x{input_hw[1]}, {precision}, version {version})"
+        f" input {input_hw[0]}x{input_hw[1]}, {precision}, target {target}, version {version})"
     )
-    if missing and not args.native_layernorm:
-        print(f"warning: ops TensorRT 8.5 lacks: {', '.join(sorted(missing))}")
+    if target == TARGET_TENSORRT and args.native_layernorm:
+        print("note: LayerNormalization kept (--native-layernorm): TensorRT >= 8.6 parses it, 8.5 does not")
     return 0
 
 

@@ -15,13 +15,19 @@ Graph contract (docs/architecture.md)
   t_z = exp(log_depth) * sqrt(fx fy) / canonical_focal (canonical_focal in `tinypose.config`); with
   `pose.depth_from_box` the graph forms log_depth from the head's log size and the predicted box.
 
-TensorRT compatibility: the graph uses only ops that TensorRT 8.5 parses (checked by `unsupported_ops`):
-LayerNorm is written out as ReduceMean/Sub/Pow/Sqrt/Div (ONNX LayerNormalization needs TensorRT >= 8.6;
-onnxruntime re-fuses the pattern), the ViT position embedding is precomputed for the export size (no bicubic
-Resize), and deformable attention is GridSample (TensorRT >= 8.5). Spatial shapes are constants.
+Two targets (`export_onnx(target=...)`, `tinypose export --target`), the same answers (within 1e-4, tests):
+* `onnxruntime` (the default, what `tinypose serve` runs on CPU): each encoder attention core is one
+  `com.microsoft.MultiHeadAttention` (`model.fused_attention`), onnxruntime's flash-attention kernel.
+  TensorRT cannot parse that op. Metadata `tinypose.attention` = "fused".
+* `tensorrt` (Jetson, trtexec): the standard graph, `tinypose.attention` = "standard". It uses only ops that
+  TensorRT 8.5 parses (checked at export by `unsupported_ops`): LayerNorm is written out as
+  ReduceMean/Sub/Pow/Sqrt/Div (ONNX LayerNormalization needs TensorRT >= 8.6; onnxruntime re-fuses the
+  pattern), the ViT position embedding is precomputed for the export size (no bicubic Resize), and
+  deformable attention is GridSample (TensorRT >= 8.5). Spatial shapes are constants.
 
-Jetson fp16 engine (JetPack 5.1 ships TensorRT 8.5.2)::
+Jetson fp16 engine (JetPack 5.1 ships TensorRT 8.5.2), from `tinypose export --target tensorrt`::
 
+    tinypose export --weights CKPT --target tensorrt --height 640 --width 640 --output tinydetr_pose.onnx
     /usr/src/tensorrt/bin/trtexec --onnx=tinydetr_pose.onnx --saveEngine=tinydetr_pose_fp16.engine \\
         --fp16 --memPoolSize=workspace:2048 \\
         --minShapes=images:1x3x640x640,intrinsics:1x3x3 \\
@@ -61,6 +67,14 @@ from model.postprocess import DetectionModel
 from model.projector import ChannelsFirstLayerNorm
 
 OPSET = 17
+
+# Export targets: the graph is written for the runtime that will load it (module docstring).
+TARGET_ONNXRUNTIME = "onnxruntime"
+TARGET_TENSORRT = "tensorrt"
+TARGETS: tuple[str, ...] = (TARGET_ONNXRUNTIME, TARGET_TENSORRT)
+DEFAULT_TARGET = TARGET_ONNXRUNTIME
+# `tinypose.attention` per target: what the graph's encoder attention is.
+ATTENTION_BY_TARGET = {TARGET_ONNXRUNTIME: "fused", TARGET_TENSORRT: "standard"}
 
 # Ops the ONNX parser of TensorRT 8.5 imports (onnx-tensorrt 8.5 operators.md), restricted to those a
 # DETR-like graph can plausibly contain.
@@ -246,24 +260,28 @@ def export_onnx(
     objects: dict | None = None,
     fp16_weights: bool = False,
     score_threshold: float | None = None,
-    fused_attention: bool = False,
+    fused_attention: bool | None = None,
+    target: str | None = None,
 ) -> Path:
     """Export `model` (a TinyDETRPose) with decoding to one ONNX file and write the metadata.
 
     The export size defaults to the config's; a different size is written into the metadata's config too.
     `score_threshold` becomes the engine's default threshold (`tinypose.score_threshold`).
-    `fused_attention` writes the encoder's attention as onnxruntime's MultiHeadAttention
-    (`model.fused_attention`): faster there, not loadable by TensorRT; `tinypose.attention` says which.
+    `target` picks the runtime the graph is for (module docstring): "onnxruntime" (the default, encoder
+    attention fused) or "tensorrt" (the standard graph; an op TensorRT 8.5 cannot parse fails the export,
+    LayerNormalization excepted with `native_layer_norm`). `fused_attention` is the deprecated spelling:
+    True is target "onnxruntime", False "tensorrt". `tinypose.attention` says which graph was written.
     """
     import onnx
 
+    target = resolve_target(target, fused_attention)
     config: ModelConfig = model.config
     if input_hw is not None and tuple(input_hw) != (config.input_height, config.input_width):
         config = config.replace(input_height=int(input_hw[0]), input_width=int(input_hw[1]))
     height, width = config.input_height, config.input_width
     wrapped = prepare_for_export(model, (height, width), config.num_select, native_layer_norm)
     custom_opsets = None
-    if fused_attention:
+    if target == TARGET_ONNXRUNTIME:
         from model.fused_attention import ORT_DOMAIN, ORT_DOMAIN_VERSION, fuse_encoder_attention
 
         fuse_encoder_attention(wrapped)
@@ -291,8 +309,16 @@ def export_onnx(
             custom_opsets=custom_opsets,
         )
     proto = onnx.load(str(tmp))
+    if target == TARGET_TENSORRT:
+        missing = unsupported_ops(proto) - ({"LayerNormalization"} if native_layer_norm else set())
+        if missing:
+            tmp.unlink(missing_ok=True)
+            from model.errors import ConfigError
+
+            raise ConfigError(f"target tensorrt: the graph holds ops TensorRT 8.5 cannot parse: "
+                              f"{', '.join(sorted(missing))}")  # fmt: skip
     metadata = export_metadata(config, model_version, objects, score_threshold)
-    metadata[metadata_key("attention")] = "fused" if fused_attention else "standard"
+    metadata[metadata_key("attention")] = ATTENTION_BY_TARGET[target]
     metadata[PRECISION_KEY] = PRECISION_FLOAT32
     for key, value in metadata.items():
         entry = proto.metadata_props.add()
@@ -303,6 +329,28 @@ def export_onnx(
     onnx.save(proto, str(tmp))
     os.replace(tmp, output)
     return output
+
+
+def resolve_target(target: str | None, fused_attention: bool | None = None) -> str:
+    """The export target from `target` or the deprecated `fused_attention` flag; a conflict is an error.
+
+    Kept so that callers written for the boolean still get the graph they asked for.
+    """
+    from model.errors import ConfigError
+
+    if target is not None and target not in TARGETS:
+        raise ConfigError(f"export target {target!r}: choose {' or '.join(TARGETS)}")
+    if fused_attention is None:
+        return target or DEFAULT_TARGET
+    warnings.warn(
+        "fused_attention is deprecated: pass target='onnxruntime' (fused, the default) or 'tensorrt'",
+        DeprecationWarning,
+        stacklevel=3,
+    )
+    implied = TARGET_ONNXRUNTIME if fused_attention else TARGET_TENSORRT
+    if target is not None and target != implied:
+        raise ConfigError(f"fused_attention={fused_attention} contradicts target {target!r}")
+    return implied
 
 
 def score_threshold_text(value: float) -> str:

@@ -4,7 +4,8 @@ The standard export writes each attention core as MatMul, Mul, Softmax and MatMu
 scores; onnxruntime runs those one by one and materialises the scores. Its contrib op MultiHeadAttention
 takes q, k and v as (B, T, heads x head_dim) and runs the core in one kernel (a flash-attention path on the
 CPU), which is where most of the encoder's time goes at 640 x 640. TensorRT has no such op, so this graph
-is for onnxruntime (CPU, CUDA); the default export stays the TensorRT-compatible one.
+is for onnxruntime (CPU, CUDA): it is `tinypose export`'s default target, `onnxruntime`; `--target
+tensorrt` writes the standard graph (`model.export`).
 
 `fuse_encoder_attention(model)` marks a network's encoder attention modules; under `torch.onnx.export` a
 marked module emits the fused op through `FusedAttention.symbolic`, and in eager mode it computes exactly

@@ -1,4 +1,5 @@
-"""ONNX export: parity with PyTorch, dynamic batch, metadata, TensorRT-8.5 op set, and the CLI commands."""
+"""ONNX export: parity with PyTorch for both targets (onnxruntime, the default, and tensorrt), dynamic batch,
+metadata, the TensorRT-8.5 op set of the tensorrt target, and the CLI commands."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ import torch
 
 from model import cli
 from model.config import PoseHeadConfig, tiny
-from model.export import default_intrinsics, export_onnx, unsupported_ops
+from model.errors import ConfigError
+from model.export import TARGETS, default_intrinsics, export_onnx, graph_ops, unsupported_ops
 from model.onnx_contract import OUTPUT_NAMES
 from model.postprocess import DetectionModel
 from model.tinydetr_pose import build_model
@@ -24,14 +26,19 @@ HEIGHT, WIDTH = 192, 256
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
+    """(network, {target: engine}): one network exported for both targets, onnxruntime by the default."""
     torch.manual_seed(0)
     model = build_model(tiny(group_detr=1)).eval()
     with torch.no_grad():  # spread the untrained scores so that top-k ranks are not decided by rounding
         model.class_embed.weight.normal_(0.0, 0.1)
         model.pose_heads.depth_embed.layers[-1].weight.normal_(0.0, 0.05)
         model.pose_heads.center_embed.layers[-1].weight.normal_(0.0, 0.05)
-    path = export_onnx(model, tmp_path_factory.mktemp("onnx") / "model.onnx", (HEIGHT, WIDTH), "test-7")
-    return model, path
+    folder = tmp_path_factory.mktemp("onnx")
+    engines = {
+        "onnxruntime": export_onnx(model, folder / "default.onnx", (HEIGHT, WIDTH), "test-7"),
+        "tensorrt": export_onnx(model, folder / "trt.onnx", (HEIGHT, WIDTH), "test-7", target="tensorrt"),
+    }
+    return model, engines
 
 
 def inputs(batch: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -54,9 +61,11 @@ def engine_and_torch_outputs(
     return dict(zip(OUTPUT_NAMES, session.run(None, feeds), strict=True)), expected
 
 
+@pytest.mark.parametrize("target", ["onnxruntime", "tensorrt"])
 @pytest.mark.parametrize("batch", [1, 2])
-def test_onnxruntime_matches_pytorch(exported, batch):
-    model, path = exported
+def test_onnxruntime_matches_pytorch(exported, batch, target):
+    model, engines = exported
+    path = engines[target]
     images, intrinsics = inputs(batch)
     got, expected = engine_and_torch_outputs(model, path, images, intrinsics)
     assert got["boxes"].shape == (batch, 100, 4) and got["labels"].dtype == np.int64
@@ -73,7 +82,7 @@ def test_box_relative_depth_exports_with_the_same_translations(tmp_path):
     with torch.no_grad():
         model.pose_heads.depth_embed.layers[-1].weight.normal_(0.0, 0.05)
         model.bbox_embed.layers[-1].weight.normal_(0.0, 0.05)  # boxes of different sizes
-    path = export_onnx(model, tmp_path / "box_depth.onnx", (HEIGHT, WIDTH), "test-box-depth")
+    path = export_onnx(model, tmp_path / "box_depth.onnx", (HEIGHT, WIDTH), "box-depth", target="tensorrt")
     assert unsupported_ops(onnx.load(str(path))) == set()
     images, intrinsics = inputs(2)
     got, expected = engine_and_torch_outputs(model, path, images, intrinsics)
@@ -81,11 +90,33 @@ def test_box_relative_depth_exports_with_the_same_translations(tmp_path):
     assert np.std(np.log(got["translations"][..., 2])) > 0.01  # depth does follow the box sizes
 
 
-def test_graph_is_deployable_and_carries_metadata(exported):
-    model, path = exported
-    proto = onnx.load(str(path))
-    assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) >= 17
+def test_the_default_target_fuses_attention_and_the_tensorrt_one_is_deployable(exported):
+    _, engines = exported
+    default = onnx.load(str(engines["onnxruntime"]))
+    assert "MultiHeadAttention" in graph_ops(default)
+    assert {p.key: p.value for p in default.metadata_props}["tinypose.attention"] == "fused"
+    proto = onnx.load(str(engines["tensorrt"]))
+    assert {p.key: p.value for p in proto.metadata_props}["tinypose.attention"] == "standard"
+    assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) == 17
+    assert {o.domain for o in proto.opset_import} <= {"", "ai.onnx"}
     assert unsupported_ops(proto) == set()
+
+
+def test_a_tensorrt_export_fails_on_an_op_tensorrt_cannot_parse(monkeypatch, tmp_path):
+    from model import export
+
+    monkeypatch.setattr(export, "TENSORRT_85_OPS", export.TENSORRT_85_OPS - {"GridSample"})
+    torch.manual_seed(0)
+    model = build_model(tiny(group_detr=1)).eval()
+    with pytest.raises(ConfigError, match="TensorRT 8.5 cannot parse: GridSample"):
+        export_onnx(model, tmp_path / "x.onnx", (HEIGHT, WIDTH), target="tensorrt")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("target", ["onnxruntime", "tensorrt"])
+def test_graph_carries_metadata(exported, target):
+    model, engines = exported
+    proto = onnx.load(str(engines[target]))
     assert [i.name for i in proto.graph.input] == ["images", "intrinsics"]
     assert [o.name for o in proto.graph.output] == list(OUTPUT_NAMES)
     assert proto.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
@@ -108,11 +139,16 @@ def run_command(argv: list[str]) -> int:
     return args.run(args)
 
 
+def attention_of(path: Path) -> str:
+    return {p.key: p.value for p in onnx.load(str(path)).metadata_props}["tinypose.attention"]
+
+
 def test_export_command_random_init(tmp_path, capsys):
     output = tmp_path / "x.onnx"
     argv = ["export", "--random-init", "--output", str(output), "--height", "192", "--width", "256"]
     assert run_command(argv) == 0
-    assert "wrote" in capsys.readouterr().out
+    assert "target onnxruntime" in capsys.readouterr().out
+    assert attention_of(output) == "fused"  # the default: the onnxruntime-optimised graph
     session = ort.InferenceSession(str(output), providers=["CPUExecutionProvider"])
     images, intrinsics = inputs(1)
     scores, labels, boxes, rotations, translations = session.run(
@@ -124,6 +160,34 @@ def test_export_command_random_init(tmp_path, capsys):
     assert np.all(translations[..., 2] > 0)
 
 
+def test_export_command_targets_and_the_deprecated_flag(tmp_path, capsys):
+    import tinypose
+
+    size = ["--random-init", "--height", "192", "--width", "256"]
+    trt = tmp_path / "trt.onnx"
+    assert run_command(["export", *size, "--target", "tensorrt", "--output", str(trt)]) == 0
+    assert "target tensorrt" in capsys.readouterr().out
+    assert attention_of(trt) == "standard" and unsupported_ops(trt) == set()
+    fused = tmp_path / "fused.onnx"
+    assert run_command(["export", *size, "--fused-attention", "--output", str(fused)]) == 0
+    assert "deprecated" in capsys.readouterr().err
+    assert attention_of(fused) == "fused"
+    both = ["--fused-attention", "--target", "tensorrt"]
+    assert tinypose.main(["export", *size, *both, "--output", str(tmp_path / "x.onnx")]) == 2
+    assert "--fused-attention (deprecated) means --target onnxruntime" in capsys.readouterr().err
+    assert not (tmp_path / "x.onnx").exists()
+
+
+def test_export_help_names_the_targets_and_the_default(capsys):
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    with pytest.raises(SystemExit):
+        parser.parse_args(["export", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"--target {{{','.join(TARGETS)}}}" in text
+    assert "(default: onnxruntime)" in text and "tensorrt: for Jetson" in text
+
+
 def test_info_command(capsys):
     assert run_command(["info", "--height", "192", "--width", "256"]) == 0
     out = capsys.readouterr().out
@@ -133,7 +197,8 @@ def test_info_command(capsys):
 
 
 def test_float16_weight_storage_halves_the_file_and_keeps_the_outputs(exported, tmp_path):
-    model, full_path = exported
+    model, engines = exported
+    full_path = engines["onnxruntime"]  # as the bundled engine: fused attention, float16 storage
     onnx_model = onnx.load(str(full_path))
     from model.export import store_weights_as_float16
 

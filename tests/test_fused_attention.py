@@ -1,4 +1,5 @@
-"""The onnxruntime-optimised export: encoder attention as com.microsoft.MultiHeadAttention, same answers."""
+"""The onnxruntime target (the default export): encoder attention as com.microsoft.MultiHeadAttention, the
+same answers as the tensorrt target's standard graph, served by the service."""
 
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ def engines(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     torch.manual_seed(0)
     model = TinyDETRPose(preset("tiny").replace(input_height=192, input_width=256)).eval()
     out = tmp_path_factory.mktemp("fused")
-    standard = export_onnx(model, out / "standard.onnx")
-    fused = export_onnx(model, out / "fused.onnx", fused_attention=True)
+    standard = export_onnx(model, out / "standard.onnx", target="tensorrt")
+    fused = export_onnx(model, out / "fused.onnx")  # the default target, onnxruntime
     return standard, fused
 
 
@@ -54,13 +55,29 @@ def test_fused_export_answers_as_the_standard_one(engines) -> None:
         np.testing.assert_allclose(a.astype(np.float64), b.astype(np.float64), atol=1e-4)
 
 
-def test_the_service_serves_a_fused_engine(engines) -> None:
+@pytest.mark.parametrize("which", ["tensorrt", "onnxruntime"])
+def test_the_service_serves_both_targets(engines, which: str) -> None:
     from model.export import default_intrinsics
     from service.engine import load_engine
 
-    _, fused = engines
-    engine = load_engine(fused, ["CPUExecutionProvider"], spin=False)
+    standard, fused = engines
+    engine = load_engine(fused if which == "onnxruntime" else standard, ["CPUExecutionProvider"], spin=False)
     assert engine.metadata.input_hw == (192, 256)
     images = np.zeros((1, 3, 192, 256), np.float32)
     outputs = engine.run(images, default_intrinsics(192, 256)[None].numpy())
     assert np.isfinite(outputs.translations).all()
+
+
+def test_the_deprecated_boolean_still_picks_the_graph() -> None:
+    from model.errors import ConfigError
+    from model.export import resolve_target
+
+    with pytest.warns(DeprecationWarning, match="target="):
+        assert resolve_target(None, fused_attention=True) == "onnxruntime"
+    with pytest.warns(DeprecationWarning):
+        assert resolve_target(None, fused_attention=False) == "tensorrt"
+    assert resolve_target(None) == "onnxruntime"
+    with pytest.raises(ConfigError, match="contradicts"), pytest.warns(DeprecationWarning):
+        resolve_target("tensorrt", fused_attention=True)
+    with pytest.raises(ConfigError, match="onnxruntime or tensorrt"):
+        resolve_target("openvino")

@@ -59,7 +59,7 @@ def engines(dataset, tmp_path_factory):
         model.pose_heads.center_embed.layers[-1].weight.normal_(0.0, 0.05)
         model.transformer.enc_out_bbox_embed[0].layers[-1].weight.normal_(0.0, 0.05)
     folder = tmp_path_factory.mktemp("engines")
-    float_path = export_onnx(model, folder / "fp32.onnx", (HEIGHT, WIDTH), "test-q", fused_attention=True)
+    float_path = export_onnx(model, folder / "fp32.onnx", (HEIGHT, WIDTH), "test-q")  # the default target
     frames = CalibrationFrames(dataset, CALIBRATION_SPLIT, 3)
     config = model.config
     int8_path = quantize_engine(float_path, folder / "int8.onnx", frames((HEIGHT, WIDTH), config.image_mean,
@@ -239,6 +239,11 @@ def export_parser() -> argparse.ArgumentParser:
             ["--calibration", "{root}", "--calibration-split", "calib", "--fp16-weights"],
             ConfigError,
             "--fp16-weights",
+        ),
+        (
+            ["--calibration", "{root}", "--calibration-split", "calib", "--target", "tensorrt"],
+            ConfigError,
+            "TensorRT does not take",
         ),
         (["--calibration", "{root}/missing"], DatasetError, "not found"),
         (["--calibration", "{root}", "--calibration-images", "0"], ConfigError, "calibration-images"),

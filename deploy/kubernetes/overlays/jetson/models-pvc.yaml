@@ -1,4 +1,4 @@
-# The exported engine (`tinypose export`), as /models/model.onnx, read by every replica. ReadOnlyMany needs
+# The exported engine (`tinypose export --target tensorrt`), as /models/model.onnx, read by every replica. ReadOnlyMany needs
 # a storage class that offers it (NFS, CephFS, ...); on a single node a ReadWriteOnce class works too.
 apiVersion: v1
 kind: PersistentVolumeClaim
