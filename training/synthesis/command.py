@@ -60,6 +60,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="per-image focal change, uniform in [1 - F, 1 + F] (default 0.2; 0 keeps --camera exactly, "
         "principal point included)",
     )
+    p.add_argument(
+        "--resolutions",
+        default=None,
+        metavar="WxH,...",
+        help="sensor sizes to draw from, one per scene (seeded), e.g. 640x480,848x480,1280x720: real cameras "
+        "come in a few sensor modes of several aspect ratios. Each is the --camera lens with its field of "
+        "view cropped, centred, to the size's aspect ratio and scaled (K through model/camera.py), jitter "
+        "on top; camera.json keeps --camera. Repeat a size to weight it (default: every image at --camera's "
+        "size)",
+    )
     p.add_argument("--objects-per-image", default=None, help="MIN,MAX annotated objects per image")
     p.add_argument("--backgrounds", default=None, help="folder of background photos (else procedural only)")
     p.add_argument("--preset", default="default", choices=("default", "ci"))
@@ -75,6 +85,7 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
 
     from model.errors import ConfigError
     from training.synthesis.config import CameraConfig, preset
+    from training.synthesis.resolution import parse_resolutions
 
     config = preset(args.preset)
     flags = (
@@ -97,6 +108,8 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
         camera = replace(
             camera, **{k: getattr(parsed, k) for k in ("fx", "fy", "cx", "cy", "width", "height")}
         )
+    if args.resolutions:
+        camera = replace(camera, resolutions=parse_resolutions(args.resolutions))
     if args.camera_jitter is not None:
         still = args.camera_jitter == 0.0  # 0 keeps --camera exactly, principal point included
         camera = replace(
@@ -123,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     summary = generate(config, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     for note in summary["notes"]:
         print(f"tinypose synth: {note}")
+    if summary["resolutions"]:
+        sizes = ", ".join(f"{size} x{n}" for size, n in summary["image_sizes"].items())
+        print(f"tinypose synth: image sizes (scenes): {sizes}")
     print(
         f"tinypose synth: wrote {summary['images']} images to {args.out}/{summary['split']} "
         f"in {summary['seconds']:.1f} s ({summary['images_per_s']:.1f} img/s after "

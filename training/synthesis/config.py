@@ -12,13 +12,19 @@ from typing import Any
 
 from model.errors import ConfigError
 from model.typed_config import to_mapping
+from training.synthesis.resolution import check_resolutions
 
 YCBV_CAMERA = (1066.778, 1067.487, 312.9869, 241.3109, 640, 480)
 
 
 @dataclass(frozen=True)
 class CameraConfig:
-    """Nominal pinhole camera and its per-image jitter."""
+    """Nominal pinhole camera, the sensor sizes its scenes are drawn from, and its per-image jitter.
+
+    `resolutions` empty: every image at width x height. Else each scene draws one (width, height) of the list
+    and sees the nominal lens through that sensor (`training.synthesis.resolution`: field of view cropped to
+    the size's aspect ratio, K scaled with it); the focal and principal-point jitter apply on top per image.
+    """
 
     fx: float = YCBV_CAMERA[0]
     fy: float = YCBV_CAMERA[1]
@@ -30,6 +36,7 @@ class CameraConfig:
     aspect_jitter: float = 0.005  # extra relative fy/fx change
     principal_jitter_px: float = 12.0  # uniform shift of cx, cy
     depth_scale: float = 0.1  # depth PNG value * depth_scale = mm (YCB-V uses 0.1)
+    resolutions: tuple[tuple[int, int], ...] = ()  # (width, height) sensor sizes drawn per scene; () = off
 
     def __post_init__(self) -> None:
         if self.fx <= 0 or self.fy <= 0 or self.width < 8 or self.height < 8:
@@ -45,6 +52,7 @@ class CameraConfig:
             raise ConfigError("camera.aspect_jitter and camera.principal_jitter_px must be >= 0")
         if self.depth_scale <= 0:
             raise ConfigError(f"camera.depth_scale must be > 0, got {self.depth_scale}")
+        check_resolutions(self)
 
     @classmethod
     def parse(cls, text: str) -> CameraConfig:

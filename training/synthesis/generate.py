@@ -20,6 +20,7 @@ from model.errors import ConfigError
 from training.synthesis import writer
 from training.synthesis.config import SynthConfig
 from training.synthesis.objects import ObjectModel, load_mesh_folder, load_ycbv_objects
+from training.synthesis.resolution import SensorMode, scene_mode
 from training.synthesis.scene import PLANE_KEY, Frame, SceneSampler, distractor_meshes, plane_mesh
 
 
@@ -161,10 +162,17 @@ class ImageMaker:
         vertices, faces, uv = plane_mesh()
         self.renderer.add_mesh(PLANE_KEY, vertices, faces, np.full(vertices.shape, 255, np.uint8), uv=uv)
         self.sampler = SceneSampler(config, models, distractor_models, stable)
+        self._modes: dict[int, SensorMode] = {}
+
+    def mode(self, scene_id: int) -> SensorMode:
+        """The sensor size of scene `scene_id` (drawn from its own seed, so any worker draws the same)."""
+        if scene_id not in self._modes:
+            self._modes[scene_id] = scene_mode(self.config.camera, self.config.seed, scene_id)
+        return self._modes[scene_id]
 
     def make(self, scene_id: int, im_id: int) -> ImageRecord:
         rng = np.random.default_rng([self.config.seed, scene_id, im_id])
-        frame = self.sampler.sample(rng)
+        frame = self.sampler.sample(rng, self.mode(scene_id))
         rgb, depth, masks, visib, infos, added = self.render_frame(frame, rng)
         scene_dir = self.split_dir / f"{scene_id:06d}"
         cam = self.config.camera
@@ -184,6 +192,7 @@ class ImageMaker:
         """RGB (composited, with sensor effects), depth, masks, visible masks and gt_info of one frame."""
         from training.synthesis.projection import projected_box
 
+        self.renderer.use_size(frame.width, frame.height)
         for name, image in frame.textures.items():
             self.renderer.set_texture(name, image)
         # Front to back, table and walls last, so the depth test spares the shading of hidden surfaces.
@@ -205,7 +214,7 @@ class ImageMaker:
             texture=[i.texture for i in instances],
             uv_scale=[i.uv_scale for i in instances],
         )
-        w, h = self.config.camera.width, self.config.camera.height
+        w, h = frame.width, frame.height
         # Instances whose projected box lies inside the image and touches no other box need no extra pass:
         # nothing can occlude them, so their full mask is their visible mask. The table top lies below every
         # object; a wall can cut the back of one near it, so objects within reach of a wall get the pass.
@@ -325,6 +334,8 @@ def generate(
     models = model_set.objects
     cam = config.camera
     writer.write_models(root / "models", models)
+    # With --resolutions the images of a scene have its drawn size; camera.json keeps the base camera
+    # (--camera, the lens every size derives from), each image's K is in scene_camera.json.
     writer.write_camera(
         root / "camera.json", cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, cam.depth_scale
     )
@@ -371,6 +382,8 @@ def generate(
         "setup_seconds": setup_s,
         "images_per_s": len(jobs) / max(elapsed - setup_s, 1e-9),
         "mask_pixels_added": int(sum(r.added_mask_px for r in records)),
+        "resolutions": [f"{w}x{h}" for w, h in cam.resolutions],
+        "image_sizes": _scene_sizes(config),
         "appearance": {m.obj_id: m.appearance for m in models},
         "distractor_models": [m.obj_id for m in model_set.distractors],
         "notes": model_set.notes,
@@ -381,6 +394,16 @@ def generate(
     )
     writer.write_readme(root, models, model_set.source, summary)
     return summary
+
+
+def _scene_sizes(config: SynthConfig) -> dict[str, int]:
+    """How many scenes each image size got ('WxH' -> scenes), in order of first use."""
+    counts: dict[str, int] = {}
+    for scene_id in range(config.scenes):
+        mode = scene_mode(config.camera, config.seed, scene_id)
+        key = f"{mode.width}x{mode.height}"
+        counts[key] = counts.get(key, 0) + 1
+    return counts
 
 
 def _write_scene_json(split_dir: Path, records: list[ImageRecord]) -> None:

@@ -2,7 +2,8 @@
 
 One pass renders RGB, camera-Z depth (float32, mm) and an instance-id buffer into integer/float attachments;
 `silhouettes` renders each instance alone on a canvas three times the image size, which gives BOP's
-un-occluded `mask/` and `px_count_all` including the part of the object outside the image.
+un-occluded `mask/` and `px_count_all` including the part of the object outside the image. `use_size`
+switches the image size (the scenes of `--resolutions`); each size keeps its own framebuffers.
 
 Conventions: OpenCV camera (x right, y down, z forward), R and t map model to camera, t in mm, BOP's pixels
 (`projection.py`). The programs are in `shaders.py`, the light and material values in `shading.py`. On
@@ -69,6 +70,24 @@ class Silhouette:
 
 
 @dataclass
+class _Target:
+    """The framebuffers of one image size: the main pass and, made on first use, the 3x silhouette canvas.
+
+    The attachments are kept to be released with them (moderngl frees a framebuffer, not its
+    renderbuffers)."""
+
+    fbo: object
+    attachments: list
+    mask_fbo: object | None = None
+    mask_attachment: object | None = None
+
+    def release(self) -> None:
+        for item in [self.fbo, self.mask_fbo, self.mask_attachment, *self.attachments]:
+            if item is not None:
+                item.release()
+
+
+@dataclass
 class _Mesh:
     vao: object
     mask_vao: object
@@ -101,18 +120,42 @@ class Renderer:
         self._culling = False
         self._program = self.ctx.program(vertex_shader=MAIN_VERTEX, fragment_shader=MAIN_FRAGMENT)
         self._mask_program = self.ctx.program(vertex_shader=MASK_VERTEX, fragment_shader=MASK_FRAGMENT)
-        size = (self.width, self.height)
-        self._fbo = self.ctx.framebuffer(
-            color_attachments=[
-                self.ctx.renderbuffer(size, components=4, dtype="f1"),
-                self.ctx.renderbuffer(size, components=1, dtype="f4"),
-                self.ctx.renderbuffer(size, components=1, dtype="u2"),
-            ],
-            depth_attachment=self.ctx.depth_renderbuffer(size),
-        )
-        self._mask_fbo = None  # the 3x canvas, made on first use
+        self._targets: dict[tuple[int, int], _Target] = {}
+        self._target = self._make_target(self.width, self.height)
         self._meshes: dict[int, _Mesh] = {}
         self._textures: dict[str, object] = {}
+
+    def use_size(self, width: int, height: int) -> None:
+        """Render the following frames at width x height (a scene's sensor mode).
+
+        Each size gets its framebuffers once and keeps them until `release`, so alternating between the few
+        sizes of `--resolutions` allocates nothing per frame; meshes and textures are shared by all sizes."""
+        width, height = int(width), int(height)
+        if (width, height) == (self.width, self.height):
+            return
+        if min(width, height) < 1:
+            raise ValueError(f"image size must be positive, got {width}x{height}")
+        target = self._targets.get((width, height))
+        self._target = target if target is not None else self._make_target(width, height)
+        self.width, self.height = width, height
+        self._target.fbo.use()
+
+    def _make_target(self, width: int, height: int) -> _Target:
+        size = (width, height)
+        attachments = [
+            self.ctx.renderbuffer(size, components=4, dtype="f1"),
+            self.ctx.renderbuffer(size, components=1, dtype="f4"),
+            self.ctx.renderbuffer(size, components=1, dtype="u2"),
+            self.ctx.depth_renderbuffer(size),
+        ]
+        fbo = self.ctx.framebuffer(color_attachments=attachments[:3], depth_attachment=attachments[3])
+        target = _Target(fbo=fbo, attachments=attachments)
+        self._targets[size] = target
+        return target
+
+    def sizes(self) -> list[tuple[int, int]]:
+        """The (width, height) of every framebuffer set made so far."""
+        return sorted(self._targets)
 
     # ------------------------------------------------------------------------------------------------
     def add_mesh(
@@ -239,9 +282,10 @@ class Renderer:
         ids = list(range(1, n + 1)) if instance_ids is None else [int(i) for i in instance_ids]
         if len(ids) != n:
             raise ValueError(f"{len(ids)} instance ids for {n} instances")
-        self._fbo.use()
+        fbo = self._target.fbo
+        fbo.use()
         # Clear to zero: glClear's colour goes to every attachment, and depth and instance must be 0 there.
-        self._fbo.clear(depth=1.0)
+        fbo.clear(depth=1.0)
         prog = self._program
         prog["u_proj"].write(
             column_major(projection_from_intrinsics(K, self.width, self.height, self.pixel_offset))
@@ -272,9 +316,9 @@ class Renderer:
             prog["u_instance"].value = ids[i]
             self._draw(mesh, mesh.vao)
         h, w = self.height, self.width
-        rgb = np.frombuffer(self._fbo.read(components=3, attachment=0, dtype="f1"), dtype=np.uint8)
-        depth = np.frombuffer(self._fbo.read(components=1, attachment=1, dtype="f4"), dtype=np.float32)
-        inst = np.frombuffer(self._fbo.read(components=1, attachment=2, dtype="u2"), dtype=np.uint16)
+        rgb = np.frombuffer(fbo.read(components=3, attachment=0, dtype="f1"), dtype=np.uint8)
+        depth = np.frombuffer(fbo.read(components=1, attachment=1, dtype="f4"), dtype=np.float32)
+        inst = np.frombuffer(fbo.read(components=1, attachment=2, dtype="u2"), dtype=np.uint16)
         rgb = rgb.reshape(h, w, 3).copy()
         inst = inst.reshape(h, w)
         if any(look.background):
@@ -295,15 +339,14 @@ class Renderer:
         """Each instance rendered alone on a 3W x 3H canvas (principal point shifted by (W, H)), as
         bop_toolkit's calc_gt_info does; only the instance's projected bounding box is cleared and read."""
         w, h = self.width, self.height
-        if self._mask_fbo is None:
-            size = (3 * w, 3 * h)
-            self._mask_fbo = self.ctx.framebuffer(
-                color_attachments=[self.ctx.renderbuffer(size, components=1, dtype="u1")]
-            )
+        target = self._target
+        if target.mask_fbo is None:
+            target.mask_attachment = self.ctx.renderbuffer((3 * w, 3 * h), components=1, dtype="u1")
+            target.mask_fbo = self.ctx.framebuffer(color_attachments=[target.mask_attachment])
         K_big = np.asarray(K, dtype=np.float64).copy()
         K_big[0, 2] += w
         K_big[1, 2] += h
-        fbo = self._mask_fbo
+        fbo = target.mask_fbo
         fbo.use()
         prog = self._mask_program
         prog["u_proj"].write(column_major(projection_from_intrinsics(K_big, 3 * w, 3 * h, self.pixel_offset)))
@@ -327,11 +370,14 @@ class Renderer:
             crop = np.frombuffer(fbo.read(viewport=viewport, components=1, dtype="u1"), dtype=np.uint8)
             crop = crop.reshape(y1 - y0, x1 - x0) > 0
             out.append(_silhouette_from_crop(crop, x0, y0, w, h))
-        self._fbo.use()
+        target.fbo.use()
         return out
 
     def release(self) -> None:
-        """Free the GL context (the process may also simply exit)."""
+        """Free the framebuffers of every size and the GL context (the process may also simply exit)."""
+        for target in self._targets.values():
+            target.release()
+        self._targets.clear()
         self.ctx.release()
 
 

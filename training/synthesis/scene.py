@@ -11,11 +11,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from model.camera import transform_intrinsics
 from model.rotations import random_rotation
 from training.synthesis import tabletop
 from training.synthesis.backgrounds import background_files, photo_crop, procedural_background
 from training.synthesis.config import SynthConfig
 from training.synthesis.objects import ObjectModel
+from training.synthesis.resolution import SensorMode, base_mode
 from training.synthesis.sensor import SensorEffects
 from training.synthesis.shading import Light
 from training.synthesis.surfaces import SurfacePool
@@ -40,6 +42,8 @@ class Instance:
 @dataclass
 class Frame:
     K: np.ndarray
+    width: int  # the image size of this frame's scene (`resolution.scene_mode`)
+    height: int
     objects: list[Instance]  # annotated, in gt_id order
     distractors: list[Instance]  # not annotated: unannotated models, shapes, occluders
     lights: list[Light]
@@ -115,11 +119,13 @@ class SceneSampler:
             self._stable[model.obj_id] = tabletop.stable_poses(model.vertices, model.faces)
         return self._stable[model.obj_id]
 
-    def sample(self, rng: np.random.Generator) -> Frame:
+    def sample(self, rng: np.random.Generator, mode: SensorMode | None = None) -> Frame:
+        """One frame at the scene's sensor `mode` (default: the `--camera` size)."""
         cfg = self.config
         sc = cfg.scene
-        w, h = cfg.camera.width, cfg.camera.height
-        K = self._intrinsics(rng)
+        mode = base_mode(cfg.camera) if mode is None else mode
+        w, h = mode.width, mode.height
+        K = transform_intrinsics(self._intrinsics(rng), mode.transform)
         chosen = self._choose(rng, self.models, sc.min_objects, sc.max_objects, sc.allow_repeats)
         n_extra = int(rng.integers(0, sc.max_model_distractors + 1)) if self.distractor_models else 0
         extra = self._choose(rng, self.distractor_models, 0, n_extra, False)
@@ -134,12 +140,14 @@ class SceneSampler:
         ambient = rng.uniform(*light.ambient_range) * (1.0 + 0.1 * rng.uniform(-1, 1, size=3))
         return Frame(
             K=K,
+            width=w,
+            height=h,
             objects=objects,
             distractors=distractors,
             lights=lights,
             ambient=tuple(float(a) for a in ambient**2),  # linear light, like the shader
             background=self._background(rng, w, h),
-            sensor=SensorEffects.draw(rng, cfg.post),
+            sensor=SensorEffects.draw(rng, cfg.post).at_scale(mode.scale),
             scenery=scenery,
             textures=textures,
         )
@@ -277,6 +285,8 @@ class SceneSampler:
         return lights
 
     def _intrinsics(self, rng: np.random.Generator) -> np.ndarray:
+        """The `--camera` K with this image's focal, aspect and principal-point jitter, in base pixels (the
+        scene's sensor mode then maps it to its size, so the principal jitter scales with the image)."""
         cam = self.config.camera
         f = 1.0 + rng.uniform(-cam.focal_jitter, cam.focal_jitter)
         aspect = 1.0 + rng.uniform(-cam.aspect_jitter, cam.aspect_jitter)

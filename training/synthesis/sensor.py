@@ -5,7 +5,7 @@ noise. Drawn per image from `PostConfig`, applied to the composited sRGB frame b
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -42,6 +42,15 @@ class SensorEffects:
             motion_angle=float(rng.uniform(0.0, math.pi)),
             noise_std=float(rng.uniform(*post.noise_std_range)),
             jpeg_quality=int(rng.integers(lo, hi + 1)),
+        )
+
+    def at_scale(self, scale: float) -> SensorEffects:
+        """The same optics seen with pixels `scale` times smaller (another sensor mode of the same view):
+        blur lengths are in pixels, so they scale; noise and the tone curve are per pixel and stay."""
+        if scale == 1.0:
+            return self
+        return replace(
+            self, defocus_sigma=self.defocus_sigma * scale, motion_length=self.motion_length * scale
         )
 
     def apply(self, rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
