@@ -118,6 +118,7 @@ components:
     ModelInfo:
       properties:
         batch_max_size:
+          description: Requests one engine call may take (1 in parallel mode).
           title: Batch Max Size
           type: integer
         class_names:
@@ -125,6 +126,14 @@ components:
             type: string
           title: Class Names
           type: array
+        engine_mode:
+          description: 'How engine calls share the cores, as chosen at start-up: micro-batches, or one
+            single-threaded call per request, several at once.'
+          enum:
+          - batch
+          - parallel
+          title: Engine Mode
+          type: string
         format_version:
           title: Format Version
           type: string
@@ -137,6 +146,7 @@ components:
           title: Input Width
           type: integer
         max_concurrency:
+          description: Engine calls that may run at once.
           title: Max Concurrency
           type: integer
         model_name:
@@ -190,6 +200,7 @@ components:
       - providers
       - onnxruntime_version
       - service_version
+      - engine_mode
       - batch_max_size
       - max_concurrency
       title: ModelInfo

@@ -6,16 +6,22 @@ Without --model it exports a random-init engine of --height x --width (default 5
 attention of the CPU engines) with the real exporter; any exported engine, e.g. a 640x640 one, is measured
 with --model. It starts `tinypose serve` on 127.0.0.1 and prints one table: /predict p50 at concurrency 1 on
 a 640x480 JPEG against the raw engine's p50 (the tax; target: at most +5 ms), /predict throughput at
-concurrency 4 against the raw engine's best back-to-back throughput (the ratio; target: at least 90 %),
-where the tax goes (the response's stage timings, the engine call inside the server against the raw one,
-CPU time per request), and the server's resident memory.
+concurrency 4 against the best throughput the raw engine reaches without HTTP (the ratio; target: at least
+90 %), where the tax goes (the response's stage timings, the engine call inside the server against the raw
+one, CPU time per request), the engine mode the server chose and its resident memory.
+
+The raw engine's best at concurrency 4 is the fastest of three ways to run four frames' work: four calls at
+once on one session with onnxruntime's default threads, back-to-back batches of four, and one
+single-threaded call per core at once (whichever the server chose, it is compared with the best of all).
 
 The c=1 comparison runs in `--rounds` interleaved pairs (HTTP then raw, then raw then HTTP, ...) and reports
 the median of the per-round differences: on a shared machine the engine's own latency drifts between minutes
 by more than the overhead being measured, and adjacent slices see the same drift. The per-request tax
 (client latency minus the engine call the same request made inside the server) does not depend on that
 drift at all, and CPU time per request (all threads of the server, against the raw engine's process) shows
-what the server spends besides the engine even where another load takes the cores.
+what the server spends besides the engine even where another load takes the cores. Concurrency 4 runs in
+as many interleaved rounds: the first times all three raw ways, later ones the fastest of them again, and
+the ratio is the median of the rounds' ratios.
 """
 
 from __future__ import annotations
@@ -125,11 +131,54 @@ def interleaved_c1(url: str, pid: int, model: Path, image: bytes, rounds: int, d
     return measured
 
 
+@dataclass
+class C4Round:
+    http: Report
+    raw: list[Report]  # the raw ways timed in this round
+
+    @property
+    def best(self) -> Report:
+        return max(self.raw, key=lambda report: report.throughput_rps)
+
+    @property
+    def ratio(self) -> float:
+        best = self.best.throughput_rps
+        return self.http.throughput_rps / best if best else float("nan")
+
+
+def raw_c4(model: Path, image: bytes, duration_s: float, way: str | None = None) -> list[Report]:
+    """The raw engine's ways to run four frames' work (only `way`, a report name, when given)."""
+    cores = len(os.sched_getaffinity(0))
+    ways = {
+        "raw engine x4": dict(threads=4),
+        "raw engine x1 batch 4": dict(threads=1, batch=4),
+        f"raw engine x{cores}, 1 thread": dict(threads=cores, intra_op_threads=1),
+    }  # fmt: skip
+    return [run_raw_engine(model, image, INTRINSICS, duration_s=duration_s, max_requests=None, **kwargs)
+            for name, kwargs in ways.items() if way in (None, name)]  # fmt: skip
+
+
+def interleaved_c4(url: str, pid: int, model: Path, image: bytes, rounds: int, duration_s: float) -> list:
+    """`rounds` adjacent slices of /predict at concurrency 4 and the raw engine, alternating which goes
+    first; the first round times every raw way, later rounds the fastest of the first."""
+    measured: list[C4Round] = []
+    for index in range(rounds):
+        way = measured[0].best.name if measured else None
+        if index % 2 == 0:
+            http, _ = measure_http(url, pid, image, 4, duration_s)
+            raw = raw_c4(model, image, duration_s, way)
+        else:
+            raw = raw_c4(model, image, duration_s, way)
+            http, _ = measure_http(url, pid, image, 4, duration_s)
+        measured.append(C4Round(http, raw))
+    return measured
+
+
 def median(values: list[float]) -> float:
     return statistics.median(values) if values else float("nan")
 
 
-def print_table(rounds: list[C1Round], raw4: Report, http4: Report, rss: tuple[float, float]) -> None:
+def print_table(rounds: list[C1Round], c4: list[C4Round], rss: tuple[float, float]) -> None:
     """One markdown table: the tax and the ratio, then where the time goes."""
     stages = [item for one in rounds for item in one.stages]
     timing = {key: median([t[key] for _, t in stages]) for key in stages[0][1]} if stages else {}
@@ -140,16 +189,17 @@ def print_table(rounds: list[C1Round], raw4: Report, http4: Report, rss: tuple[f
     http_latency = median([latency for latency, _ in stages])
     raw_cpu = median([one.raw.cpu_ms_per_request or float("nan") for one in rounds])
     http_cpu = median([one.http.cpu_ms_per_request or float("nan") for one in rounds])
-    best = max([raw4, *(one.raw for one in rounds)], key=lambda report: report.throughput_rps)
-    ratio = http4.throughput_rps / best.throughput_rps if best.throughput_rps else float("nan")
+    ratio = median([one.ratio for one in c4])
+    raw4 = ", ".join(f"{one.best.throughput_rps:.2f}" for one in c4)
+    http4 = ", ".join(f"{one.http.throughput_rps:.2f}" for one in c4)
     raw_rounds = ", ".join(f"{one.raw.p50_ms:.1f}" for one in rounds)
     http_rounds = ", ".join(f"{one.http.p50_ms:.1f}" for one in rounds)
     rows = [
         ("| | raw engine | `/predict` over HTTP | tax or ratio |", "|---|---:|---:|---:|"),
         (f"| concurrency 1, p50 ms ({len(rounds)} interleaved rounds) | {raw_rounds} | {http_rounds} | "
          f"**{tax:+.1f} ms** (median of the rounds; target <= +5) |",),
-        (f"| concurrency 4, throughput | {best.throughput_rps:.2f} req/s ({best.name}) | "
-         f"{http4.throughput_rps:.2f} req/s | **{ratio:.1%}** (target >= 90 %) |",),
+        (f"| concurrency 4, req/s ({len(c4)} interleaved rounds) | {raw4} (best: {c4[0].best.name}) | "
+         f"{http4} | **{ratio:.1%}** (median of the rounds' ratios; target >= 90 %) |",),
         (f"| per request at c=1: latency minus its engine call, p50 | | {http_latency:.1f} - "
          f"{in_server:.1f} ms | {per_request:+.1f} ms |",),
         (f"| engine call at c=1, p50 (raw / inside the server) | {raw_p50:.1f} ms | {in_server:.1f} ms | "
@@ -186,9 +236,9 @@ def main() -> int:
         process, url = start_server(model, args.serve_args.split())
         try:
             rss = resident_mib(process.pid)
+            mode = httpx.get(url + "/v1/model", timeout=10).json()
             rounds = interleaved_c1(url, process.pid, model, image, max(args.rounds, 1), args.duration)
-            http4, _ = measure_http(url, process.pid, image, 4, args.duration)
-            raw4 = run_raw_engine(model, image, INTRINSICS, 4, args.duration, None)
+            c4 = interleaved_c4(url, process.pid, model, image, max(args.rounds, 1), args.duration)
             rss_after = resident_mib(process.pid)
         finally:
             process.terminate()
@@ -196,13 +246,16 @@ def main() -> int:
     for one in rounds:
         print_report(one.raw)
         print_report(one.http)
-    for report in (raw4, http4):
-        print_report(report)
+    for one in c4:
+        for report in (*one.raw, one.http):
+            print_report(report)
     engine = f"{model.name}" if args.model else f"random-init {args.height}x{args.width}"
     load = os.getloadavg()[0]
+    calls, batch = mode["max_concurrency"], mode["batch_max_size"]
+    chosen = f"{mode['engine_mode']} ({calls} calls at once, batches of up to {batch})"
     print(f"\nengine {engine}, JPEG {len(image)} bytes 640x480, serve flags {args.serve_args or 'none'}, "
-          f"load average {load:.1f} on {os.cpu_count()} CPUs\n")  # fmt: skip
-    print_table(rounds, raw4, http4, (rss, rss_after))
+          f"engine mode {chosen}, load average {load:.1f} on {os.cpu_count()} CPUs\n")  # fmt: skip
+    print_table(rounds, c4, (rss, rss_after))
     return 0
 
 

@@ -217,20 +217,47 @@ def run_http(
     return summarise(f"http {mode}", latencies, time.perf_counter() - started, errors)
 
 
+_RAW_ENGINES: dict[tuple[str, int], tuple[object, set]] = {}
+
+
+def _raw_engine(model: Path, intra_op_threads: int):  # noqa: ANN202 - service.engine.Engine, imported lazily
+    """One session per (model, thread count) for the whole run, with the (batch, calls) shapes it has
+    already been warmed up at: rounds of a benchmark reuse it instead of loading and warming it again."""
+    from service.engine import load_engine
+
+    key = (str(model), intra_op_threads)
+    if key not in _RAW_ENGINES:
+        engine = load_engine(model, ["CUDAExecutionProvider", "CPUExecutionProvider"], intra_op_threads)
+        _RAW_ENGINES[key] = (engine, set())
+    return _RAW_ENGINES[key]
+
+
 def run_raw_engine(
     model: Path, image: bytes, intrinsics: tuple[float, float, float, float], threads: int,
-    duration_s: float, max_requests: int | None,
+    duration_s: float, max_requests: int | None, batch: int = 1, intra_op_threads: int = 0,
 ) -> Report:  # fmt: skip
-    """The same frame through decode-free engine calls only: the ceiling the service is compared with."""
-    from service.engine import load_engine
+    """The same frame through decode-free engine calls only: the ceiling the service is compared with.
+
+    `threads` calls at once, each of `batch` copies of the frame, on a session with `intra_op_threads`
+    onnxruntime threads (0: its default, one per core) and onnxruntime's own spinning; counts images.
+    Each shape is first run once untimed, so no timed call pays onnxruntime's first allocations."""
     from service.inputs import parse_intrinsics
     from service.preprocessing import decode_image, prepare_frame
 
-    engine = load_engine(model, ["CUDAExecutionProvider", "CPUExecutionProvider"])
+    engine, warmed = _raw_engine(model, intra_op_threads)
     meta = engine.metadata
     frame = prepare_frame(decode_image(image, 10**9), parse_intrinsics(*intrinsics), meta.input_hw,
                           meta.image_mean, meta.image_std)  # fmt: skip
-    engine.warm_up(2)
+    tensor = np.repeat(frame.tensor, batch, axis=0) if batch > 1 else frame.tensor
+    K = np.repeat(frame.intrinsics, batch, axis=0) if batch > 1 else frame.intrinsics
+    if (batch, threads) not in warmed:
+        engine.warm_up(1)
+        warm = [threading.Thread(target=engine.run, args=(tensor, K)) for _ in range(threads)]
+        for thread in warm:
+            thread.start()
+        for thread in warm:
+            thread.join()
+        warmed.add((batch, threads))
     latencies: list[float] = []
     lock = threading.Lock()
     budget = max_requests if max_requests is not None else 10**12
@@ -244,16 +271,18 @@ def run_raw_engine(
                 if len(latencies) >= budget:
                     return
             t0 = time.perf_counter()
-            engine.run(frame.tensor, frame.intrinsics)
+            engine.run(tensor, K)
             with lock:
-                latencies.append(time.perf_counter() - t0)
+                latencies.extend([time.perf_counter() - t0] * batch)
 
     pool = [threading.Thread(target=worker) for _ in range(threads)]
     for thread in pool:
         thread.start()
     for thread in pool:
         thread.join()
-    report = summarise(f"raw engine x{threads}", latencies, time.perf_counter() - started)
+    name = f"raw engine x{threads}" + (f" batch {batch}" if batch > 1 else "")
+    name += f", {intra_op_threads} thread" if intra_op_threads else ""
+    report = summarise(name, latencies, time.perf_counter() - started)
     if latencies:
         report.cpu_ms_per_request = (time.process_time() - cpu_started) * 1e3 / len(latencies)
     return report

@@ -10,6 +10,7 @@ sends yields a 500 (`service/middleware.py`).
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
@@ -20,6 +21,7 @@ from service.demo import add_demo_routes
 from service.deps import AppState, RouteAuth
 from service.draining import Drain, DrainMiddleware
 from service.engine import Engine, load_engine
+from service.engine_mode import plan_engine
 from service.metrics import ServiceMetrics
 from service.middleware import RequestMetricsMiddleware, install_error_handlers, log
 from service.openapi import DESCRIPTION, SERVICE_VERSION, TITLE
@@ -29,7 +31,8 @@ from service.settings import ServiceSettings
 
 @contextlib.asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    """Load the engine unless one was given, warm it up, start the scheduler; on the way out, stop it."""
+    """Load the engine unless one was given, warm it up, choose its mode (service/engine_mode.py), start the
+    scheduler; on the way out, stop it."""
     state: AppState = app.state.tinypose
     settings = state.settings
     if state.engine is None:
@@ -40,20 +43,24 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             settings.intra_op_spin_between_calls,
         )  # fmt: skip
     state.metrics.model_load_seconds.set(state.engine.load_seconds)
-    warmup_seconds = state.engine.warm_up(settings.warmup_runs, settings.batch_max_size)
-    state.metrics.model_warmup_seconds.set(warmup_seconds)
+    started = time.perf_counter()
+    state.engine.warm_up(settings.warmup_runs, settings.batch_max_size)
+    state.plan = plan = plan_engine(settings, state.engine)  # auto times batch against parallel calls
+    state.metrics.model_warmup_seconds.set(time.perf_counter() - started)
+    parallel = plan.parallel_engine is not None
     state.scheduler = InferenceScheduler(
-        state.engine,
+        plan.parallel_engine or state.engine,
         state.metrics,
-        max_concurrency=settings.max_concurrency,
+        max_concurrency=plan.calls,
         queue_size=settings.queue_size,
-        batch_max_size=settings.batch_max_size,
+        batch_max_size=plan.batch_max_size,
         batch_timeout_ms=settings.batch_timeout_ms,
         retry_after_s=settings.retry_after_s,
+        solo_engine=state.engine if parallel else None,
     )
     await state.scheduler.start()
     state.ready = True
-    log.info("engine %s ready on %s", state.engine.path, state.engine.providers)
+    log.info("engine %s ready on %s; %s", state.engine.path, state.engine.providers, plan.describe())
     try:
         yield
     finally:

@@ -5,6 +5,11 @@ Admission: at most `max_concurrency + queue_size` requests are inside the pipeli
 growing with an unbounded queue. Engine calls run in a dedicated thread pool of `max_concurrency` threads
 (onnxruntime releases the GIL). With `batch_max_size > 1`, requests waiting for the engine are merged into
 one call of up to N images, waiting at most T ms for the batch to fill (Triton's max_queue_delay).
+
+In parallel mode (`solo_engine` given, service/engine_mode.py) `engine` is a single-threaded session and
+up to `max_concurrency` unbatched calls run at once, one per core. A request that finds no call running and
+nobody else waiting runs on `solo_engine`, which uses every core, and no other call starts until it returns:
+the cores are never asked for more threads than they have.
 """
 
 from __future__ import annotations
@@ -49,8 +54,12 @@ class InferenceScheduler:
         batch_max_size: int = 1,
         batch_timeout_ms: float = 2.0,
         retry_after_s: int = 1,
+        solo_engine: Engine | None = None,
     ) -> None:
+        if solo_engine is not None and batch_max_size > 1:
+            raise ValueError("parallel mode (solo_engine) runs unbatched calls: batch_max_size must be 1")
         self.engine = engine
+        self.solo_engine = solo_engine
         self.metrics = metrics
         self.capacity = max_concurrency + queue_size
         self.batch_max_size = batch_max_size
@@ -59,6 +68,7 @@ class InferenceScheduler:
         self.max_concurrency = max_concurrency
         self._admitted = 0
         self._waiting = 0
+        self._running = 0  # unbatched engine calls in flight
         self._executor = ThreadPoolExecutor(max_workers=max_concurrency, thread_name_prefix="tinypose-engine")
         self._slots: asyncio.Semaphore | None = None
         self._queue: asyncio.Queue[_Pending] | None = None
@@ -102,20 +112,40 @@ class InferenceScheduler:
             await self._queue.put(_Pending(images, intrinsics, future, enqueued))
             return await future
         try:
-            await self._slots.acquire()
+            solo = await self._take_lane()
         finally:
             self._set_waiting(-1)
+        engine = self.solo_engine if solo else self.engine
         try:
             started = time.perf_counter()
             outputs = await asyncio.get_running_loop().run_in_executor(
-                self._executor, self.engine.run, images, intrinsics
+                self._executor, engine.run, images, intrinsics
             )
         finally:
-            self._slots.release()
+            self._leave_lane(solo)
         finished = time.perf_counter()
         self.metrics.engine_executions.inc()
         self.metrics.engine_inferences.inc()
         return EngineResult(outputs, (started - enqueued) * 1e3, (finished - started) * 1e3, 1)
+
+    async def _take_lane(self) -> bool:
+        """Wait for a free engine call; True when it runs alone on `solo_engine`, holding every slot. The
+        caller still counts in `_waiting`, so "nobody else waits" is `_waiting == 1`: then no other call
+        holds or awaits a slot, and taking the rest returns at once."""
+        assert self._slots is not None
+        await self._slots.acquire()
+        solo = self.solo_engine is not None and self._running == 0 and self._waiting == 1
+        if solo:
+            for _ in range(self.max_concurrency - 1):
+                await self._slots.acquire()
+        self._running += 1
+        return solo
+
+    def _leave_lane(self, solo: bool) -> None:
+        assert self._slots is not None
+        self._running -= 1
+        for _ in range(self.max_concurrency if solo else 1):
+            self._slots.release()
 
     def _set_waiting(self, delta: int) -> None:
         self._waiting += delta

@@ -37,9 +37,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--api-key", help="require this X-API-Key (prefer $TINYPOSE_API_KEY)")
     serve.add_argument("--max-body-bytes", type=int)
     serve.add_argument("--max-pixels", type=int)
-    serve.add_argument("--max-concurrency", type=int, help="engine calls at once")
+    serve.add_argument(
+        "--engine-mode",
+        choices=("auto", "batch", "parallel"),
+        help="batch: micro-batches on every core; parallel: one single-threaded call per core at once; "
+        "auto (default): time both at start-up and keep the faster",
+    )
+    serve.add_argument(
+        "--parallel-calls", type=int, help="parallel mode: calls at once (0: intra-op threads, or cores)"
+    )
+    serve.add_argument("--max-concurrency", type=int, help="batch mode: engine calls at once")
     serve.add_argument("--queue-size", type=int, help="waiting requests before answering 503")
-    serve.add_argument("--batch-max-size", type=int, help="micro-batching: requests per engine call")
+    serve.add_argument("--batch-max-size", type=int, help="batch mode: requests per engine call")
     serve.add_argument("--batch-timeout-ms", type=float, help="micro-batching: wait for a batch to fill")
     serve.add_argument(
         "--fast-jpeg-decode",
@@ -97,6 +106,8 @@ def _settings_from_args(args: argparse.Namespace):  # noqa: ANN202 - ServiceSett
         api_key=args.api_key,
         max_body_bytes=args.max_body_bytes,
         max_pixels=args.max_pixels,
+        engine_mode=args.engine_mode,
+        parallel_calls=args.parallel_calls,
         max_concurrency=args.max_concurrency,
         queue_size=args.queue_size,
         batch_max_size=args.batch_max_size,

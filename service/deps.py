@@ -12,6 +12,7 @@ from fastapi.security import APIKeyHeader
 from service.batching import InferenceScheduler
 from service.draining import Drain
 from service.engine import Engine
+from service.engine_mode import EnginePlan
 from service.errors import OverloadedError, RequestError
 from service.inputs import PredictOptions
 from service.metrics import ServiceMetrics
@@ -23,13 +24,14 @@ API_KEY_HEADER = "X-API-Key"
 
 @dataclass
 class AppState:
-    """One app's settings, metrics, drain flag (SIGTERM: service/draining.py), engine and scheduler; the
-    lifespan fills in the engine and the scheduler and says when it is ready."""
+    """One app's settings, metrics, drain flag (SIGTERM: service/draining.py), engine, its mode and the
+    scheduler; the lifespan fills in the engine, the plan and the scheduler and says when it is ready."""
 
     settings: ServiceSettings
     metrics: ServiceMetrics
     drain: Drain
     engine: Engine | None = None
+    plan: EnginePlan | None = None
     scheduler: InferenceScheduler | None = None
     ready: bool = False
 

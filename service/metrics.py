@@ -54,7 +54,9 @@ class ServiceMetrics:
             "tinypose_model_load_seconds", "Time to load the engine at start-up.", registry=self.registry
         )
         self.model_warmup_seconds = Gauge(
-            "tinypose_model_warmup_seconds", "Time of the warm-up runs at start-up.", registry=self.registry
+            "tinypose_model_warmup_seconds",
+            "Time of the warm-up runs and of choosing the engine mode at start-up.",
+            registry=self.registry,
         )
 
     def observe_stages(self, timings_ms: dict[str, float]) -> None:

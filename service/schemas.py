@@ -7,6 +7,8 @@ depths in metres, pixels in the original image with BOP's continuous convention 
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 CAMERA_FRAME = "opencv_camera"
@@ -212,8 +214,12 @@ class ModelInfo(BaseModel):
     providers: list[str] = Field(description="onnxruntime execution providers in use, in priority order.")
     onnxruntime_version: str
     service_version: str
-    batch_max_size: int
-    max_concurrency: int
+    engine_mode: Literal["batch", "parallel"] = Field(
+        description="How engine calls share the cores, as chosen at start-up: micro-batches, or one "
+        "single-threaded call per request, several at once."
+    )
+    batch_max_size: int = Field(description="Requests one engine call may take (1 in parallel mode).")
+    max_concurrency: int = Field(description="Engine calls that may run at once.")
 
 
 # KServe v2 / Open Inference Protocol metadata

@@ -7,7 +7,7 @@ settings work on a CPU box, a CUDA server and a Jetson.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -44,13 +44,27 @@ class ServiceSettings(BaseSettings):
     api_key: SecretStr | None = Field(None, description="When set, clients must send it as X-API-Key.")
     max_body_bytes: int = Field(10 * 1024 * 1024, gt=0, description="Largest accepted request body.")
     max_pixels: int = Field(40_000_000, gt=0, description="Largest accepted image (width x height).")
-    max_concurrency: int = Field(1, ge=1, description="Engine calls running at the same time.")
+    engine_mode: Literal["auto", "batch", "parallel"] = Field(
+        "auto",
+        description="How the engine keeps the cores busy under load (service/engine_mode.py). batch: "
+        "max_concurrency calls at once, each on every core, requests that queued merged into micro-batches; "
+        "parallel: parallel_calls single-threaded calls at once, one request each (a lone request still "
+        "gets every core); auto: time both on the engine at start-up and keep the faster (batch on a GPU).",
+    )
+    parallel_calls: int = Field(
+        0,
+        ge=0,
+        description="Engine calls at once in parallel mode, one intra-op thread each; 0 = intra_op_threads, "
+        "or one per usable core.",
+    )
+    max_concurrency: int = Field(1, ge=1, description="Engine calls running at the same time in batch mode.")
     queue_size: int = Field(16, ge=0, description="Requests that may wait; beyond that the answer is 503.")
     batch_max_size: int = Field(
         4,
         ge=1,
-        description="Dynamic micro-batching: at most this many waiting requests share one engine call "
-        "(1 = off). On a 2-core CPU batches of 2-4 raise engine throughput by 8-12 %.",
+        description="Dynamic micro-batching in batch mode: at most this many waiting requests share one "
+        "engine call (1 = off). Whether batches beat parallel calls depends on the engine and the CPU: "
+        "engine_mode=auto times both at start-up.",
     )
     batch_timeout_ms: float = Field(
         0.0,

@@ -295,7 +295,9 @@ def test_missing_and_corrupt_model_files(tmp_path: Path) -> None:
 def test_micro_batching_gives_the_same_answers(graph_path: Path) -> None:
     import concurrent.futures
 
-    with _client(graph_path, batch_max_size=4, batch_timeout_ms=20, max_concurrency=1) as client:
+    with _client(
+        graph_path, engine_mode="batch", batch_max_size=4, batch_timeout_ms=20, max_concurrency=1
+    ) as client:
         with concurrent.futures.ThreadPoolExecutor(4) as pool:
             answers = list(pool.map(lambda _: _post(client).json(), range(4)))
         text = client.get("/metrics").text

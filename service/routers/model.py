@@ -14,7 +14,7 @@ from service.openapi import SERVICE_VERSION, error_responses
 async def model_info(
     state: AppState = Depends(app_state), engine: Engine = Depends(ready_engine)
 ) -> schemas.ModelInfo:
-    meta, settings = engine.metadata, state.settings
+    meta, settings, plan = engine.metadata, state.settings, state.plan
     return schemas.ModelInfo(
         model_name=meta.model_name,
         model_version=meta.model_version,
@@ -29,8 +29,9 @@ async def model_info(
         providers=engine.providers,
         onnxruntime_version=engine.onnxruntime_version,
         service_version=SERVICE_VERSION,
-        batch_max_size=settings.batch_max_size,
-        max_concurrency=settings.max_concurrency,
+        engine_mode=plan.mode if plan else "batch",
+        batch_max_size=plan.batch_max_size if plan else settings.batch_max_size,
+        max_concurrency=plan.calls if plan else settings.max_concurrency,
     )
 
 
