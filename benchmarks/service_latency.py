@@ -56,7 +56,7 @@ INTRINSICS = (600.0, 600.0, 320.0, 240.0)
 
 def export_engine(path: Path, height: int, width: int) -> Path:
     command = [sys.executable, "-c", ROOM_CLI, "model.cli", "export", "--random-init", "--output", str(path),
-               "--height", str(height), "--width", str(width), "--fused-attention"]  # fmt: skip
+               "--height", str(height), "--width", str(width)]  # fmt: skip
     subprocess.run(command, cwd=REPO, check=True, capture_output=True, timeout=900)
     return path
 
