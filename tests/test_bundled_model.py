@@ -39,7 +39,7 @@ def heldout_root(tmp_path_factory: pytest.TempPathFactory, ycb_textured_models: 
 
     root = tmp_path_factory.mktemp("heldout")
     for split in (HELDOUT_SPLIT, OTHER_CAMERA_SPLIT):
-        generate_heldout(root, ycb_textured_models, split)
+        generate_heldout(root, ycb_textured_models, split, workers=2)  # the same images as one worker
     return root
 
 

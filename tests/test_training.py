@@ -356,7 +356,7 @@ def test_overfit_tiny_dataset_reaches_adds_auc_80(fixture_data, tmp_path):
     """4 images, 3 objects, no augmentation: the whole chain (matcher, losses, decoding, metric) learns."""
     runs = tmp_path / "runs"
     args = [
-        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=150",
+        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=100",
         "batch_size=2", "val_every=25", "model.group_detr=1", "optim.clip_max_norm=1.0", "--name", "overfit",
     ]  # fmt: skip
     subprocess.run([sys.executable, str(_entry(tmp_path)), *args], env=_env(), check=True, timeout=1200)

@@ -67,11 +67,12 @@ SPLITS: dict[str, SynthConfig] = {
 SAMPLE_ADDS_DIAMETER_FRACTION = 0.1
 
 
-def generate_heldout(root: Path, models_dir: Path, split: str = HELDOUT_SPLIT) -> Path:
-    """Render one held-out split (test_synt, test_synt_f900 or sample) into `root` with the generator."""
+def generate_heldout(root: Path, models_dir: Path, split: str = HELDOUT_SPLIT, workers: int = 1) -> Path:
+    """Render one held-out split (test_synt, test_synt_f900 or sample) into `root` with the generator; the
+    images are the same for any number of `workers` (each is drawn from its own seed)."""
     from training.synthesis.generate import generate
 
-    generate(replace(SPLITS[split], models_dir=str(models_dir)), root, progress=False)
+    generate(replace(SPLITS[split], models_dir=str(models_dir), workers=workers), root, progress=False)
     return root
 
 
