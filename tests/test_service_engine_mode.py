@@ -5,8 +5,6 @@ calls than cores and never a parallel call beside the lone one."""
 from __future__ import annotations
 
 import asyncio
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -23,9 +21,9 @@ from service.engine import EngineOutputs, load_engine
 from service.engine_mode import EnginePlan, cgroup_cpu_limit, parallel_call_count, plan_engine, usable_cores
 from service.metrics import ServiceMetrics
 from service.settings import ServiceSettings
+from tests.service_cli_settings import serve_settings
 from tests.service_onnx_graph import build_contract_graph
 
-ROOT = Path(__file__).resolve().parents[1]
 CPU = ["CPUExecutionProvider"]
 INTRINSICS = {"fx": "500", "fy": "500", "cx": "320", "cy": "240"}
 
@@ -236,17 +234,6 @@ def test_both_modes_give_the_same_answers_and_say_which_runs(graph_path: Path, m
 
 
 def test_serve_flags_map_to_the_settings() -> None:
-    script = (
-        "import argparse\n"
-        "from service import cli\n"
-        "parser = argparse.ArgumentParser()\n"
-        "cli.register(parser.add_subparsers(dest='command'))\n"
-        "runs = ([], ['--engine-mode', 'parallel', '--parallel-calls', '3'], ['--engine-mode', 'batch'])\n"
-        "for flags in runs:\n"
-        "    settings = cli._settings_from_args(parser.parse_args(['serve', '--model', 'x.onnx', *flags]))\n"
-        "    print(settings.engine_mode, settings.parallel_calls)\n"
-    )
-    result = subprocess.run(
-        [sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, check=True
-    )
-    assert result.stdout.splitlines() == ["auto 0", "parallel 3", "batch 0"]
+    runs = [[], ["--engine-mode", "parallel", "--parallel-calls", "3"], ["--engine-mode", "batch"]]
+    lines = serve_settings(runs, ["engine_mode", "parallel_calls"])
+    assert lines == ["auto 0", "parallel 3", "batch 0"]

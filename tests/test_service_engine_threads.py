@@ -4,8 +4,6 @@ raw engine keeps onnxruntime's own defaults, and a micro-batch of one reaches th
 from __future__ import annotations
 
 import asyncio
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +16,9 @@ from service.batching import InferenceScheduler
 from service.engine import Engine, EngineOutputs, load_engine
 from service.metrics import ServiceMetrics
 from service.settings import ServiceSettings, load_settings
+from tests.service_cli_settings import serve_settings
 from tests.service_onnx_graph import build_contract_graph
 
-ROOT = Path(__file__).resolve().parents[1]
 SPIN_STOP = "session.force_spinning_stop"
 SPIN = "session.intra_op.allow_spinning"
 
@@ -67,19 +65,9 @@ def test_the_app_opens_its_engine_with_the_setting(graph_path: Path, between_cal
 
 
 def test_serve_flag_maps_to_the_setting() -> None:
-    script = (
-        "import argparse, sys\n"
-        "from service import cli\n"
-        "parser = argparse.ArgumentParser()\n"
-        "cli.register(parser.add_subparsers(dest='command'))\n"
-        "for flags in ([], ['--intra-op-spin-between-calls'], ['--no-intra-op-spin-between-calls']):\n"
-        "    args = parser.parse_args(['serve', '--model', 'x.onnx', *flags])\n"
-        "    print(cli._settings_from_args(args).intra_op_spin_between_calls)\n"
-    )
-    result = subprocess.run(
-        [sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, check=True
-    )
-    assert result.stdout.split() == ["False", "True", "False"]
+    runs = [[], ["--intra-op-spin-between-calls"], ["--no-intra-op-spin-between-calls"]]
+    lines = serve_settings(runs, ["intra_op_spin_between_calls"])
+    assert lines == ["False", "True", "False"]
 
 
 class ArrayRecorder:
