@@ -569,7 +569,9 @@ paths:
                     type: array
                   - type: 'null'
                   description: 'Instead of fx..cy: the intrinsics as a 3x3 row-major array (pixels); its
-                    principal point at most one image size outside the image (a 422 otherwise).'
+                    principal point at most one image size outside the image (a 422 otherwise); its focal
+                    lengths 0.02 to 1000 times the image''s width (fx) or height (fy), a 422 otherwise;
+                    its skew at most fx.'
                   title: K
                 all_labels:
                   anyOf:
@@ -609,14 +611,16 @@ paths:
                   - exclusiveMinimum: 0.0
                     type: number
                   - type: 'null'
-                  description: Focal length x in pixels of the original image.
+                  description: Focal length x in pixels of the original image, 0.02 to 1000 times the
+                    image's width (fx) or height (fy), a 422 otherwise.
                   title: Fx
                 fy:
                   anyOf:
                   - exclusiveMinimum: 0.0
                     type: number
                   - type: 'null'
-                  description: Focal length y in pixels of the original image.
+                  description: Focal length y in pixels of the original image, 0.02 to 1000 times the
+                    image's width (fx) or height (fy), a 422 otherwise.
                   title: Fy
                 image_base64:
                   description: 'The encoded image in base64, optionally as a data: URL. JPEG, PNG, BMP
@@ -679,7 +683,9 @@ paths:
               properties:
                 K:
                   description: 'Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point
-                    at most one image size outside the image (a 422 otherwise).'
+                    at most one image size outside the image (a 422 otherwise); its focal lengths 0.02
+                    to 1000 times the image''s width (fx) or height (fy), a 422 otherwise; its skew at
+                    most fx.'
                   maxItems: 3
                   minItems: 3
                   prefixItems:
@@ -724,11 +730,13 @@ paths:
                     outside the image (a 422 otherwise).
                   type: number
                 fx:
-                  description: Focal length x, pixels of the original image.
+                  description: Focal length x, pixels of the original image, 0.02 to 1000 times the image's
+                    width (fx) or height (fy), a 422 otherwise.
                   exclusiveMinimum: 0.0
                   type: number
                 fy:
-                  description: Focal length y, pixels of the original image.
+                  description: Focal length y, pixels of the original image, 0.02 to 1000 times the image's
+                    width (fx) or height (fy), a 422 otherwise.
                   exclusiveMinimum: 0.0
                   type: number
                 image:
@@ -870,7 +878,9 @@ paths:
                     type: array
                   - type: 'null'
                   description: 'Instead of fx..cy: the intrinsics as a 3x3 row-major array (pixels); its
-                    principal point at most one image size outside the image (a 422 otherwise).'
+                    principal point at most one image size outside the image (a 422 otherwise); its focal
+                    lengths 0.02 to 1000 times the image''s width (fx) or height (fy), a 422 otherwise;
+                    its skew at most fx.'
                   title: K
                 all_labels:
                   anyOf:
@@ -910,14 +920,16 @@ paths:
                   - exclusiveMinimum: 0.0
                     type: number
                   - type: 'null'
-                  description: Focal length x in pixels of the original image.
+                  description: Focal length x in pixels of the original image, 0.02 to 1000 times the
+                    image's width (fx) or height (fy), a 422 otherwise.
                   title: Fx
                 fy:
                   anyOf:
                   - exclusiveMinimum: 0.0
                     type: number
                   - type: 'null'
-                  description: Focal length y in pixels of the original image.
+                  description: Focal length y in pixels of the original image, 0.02 to 1000 times the
+                    image's width (fx) or height (fy), a 422 otherwise.
                   title: Fy
                 image_base64:
                   description: 'The encoded image in base64, optionally as a data: URL. JPEG, PNG, BMP
@@ -980,7 +992,9 @@ paths:
               properties:
                 K:
                   description: 'Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point
-                    at most one image size outside the image (a 422 otherwise).'
+                    at most one image size outside the image (a 422 otherwise); its focal lengths 0.02
+                    to 1000 times the image''s width (fx) or height (fy), a 422 otherwise; its skew at
+                    most fx.'
                   maxItems: 3
                   minItems: 3
                   prefixItems:
@@ -1025,11 +1039,13 @@ paths:
                     outside the image (a 422 otherwise).
                   type: number
                 fx:
-                  description: Focal length x, pixels of the original image.
+                  description: Focal length x, pixels of the original image, 0.02 to 1000 times the image's
+                    width (fx) or height (fy), a 422 otherwise.
                   exclusiveMinimum: 0.0
                   type: number
                 fy:
-                  description: Focal length y, pixels of the original image.
+                  description: Focal length y, pixels of the original image, 0.02 to 1000 times the image's
+                    width (fx) or height (fy), a 422 otherwise.
                   exclusiveMinimum: 0.0
                   type: number
                 image:

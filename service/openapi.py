@@ -27,8 +27,16 @@ MULTIPART_SCHEMA = {
     "required": ["image"],
     "properties": {
         "image": _field("string", f"The image file: {schemas.IMAGE_RULE}", format="binary"),
-        "fx": _field("number", "Focal length x, pixels of the original image.", exclusiveMinimum=0),
-        "fy": _field("number", "Focal length y, pixels of the original image.", exclusiveMinimum=0),
+        "fx": _field(
+            "number",
+            f"Focal length x, pixels of the original image, {schemas.FOCAL_LENGTH_RULE}.",
+            exclusiveMinimum=0,
+        ),
+        "fy": _field(
+            "number",
+            f"Focal length y, pixels of the original image, {schemas.FOCAL_LENGTH_RULE}.",
+            exclusiveMinimum=0,
+        ),
         "cx": _field(
             "number", f"Principal point x, pixels of the original image, {schemas.PRINCIPAL_POINT_RULE}."
         ),
@@ -38,7 +46,8 @@ MULTIPART_SCHEMA = {
         "K": {
             **schemas.pinhole_matrix_schema(),
             "description": f"Instead of fx..cy: 3x3 row-major JSON array (pixels); its principal point "
-            f"{schemas.PRINCIPAL_POINT_RULE}.",
+            f"{schemas.PRINCIPAL_POINT_RULE}; its focal lengths {schemas.FOCAL_LENGTH_RULE}; its skew at "
+            "most fx.",
         },
         "score_threshold": _field(
             "number", f"Keep detections with score >= this; {schemas.THRESHOLD_RULE}.", minimum=0, maximum=1

@@ -1,5 +1,5 @@
-"""Image bytes -> network input: header check, decode, the principal point against the image, letterbox,
-normalisation (the request's fields are validated before, in `service/inputs.py`).
+"""Image bytes -> network input: header check, decode, the intrinsics against the image (principal point,
+focal lengths), letterbox, normalisation (the request's fields are validated before, in `service/inputs.py`).
 
 The pixel limit is checked on the image header *before* OpenCV allocates anything, so a small file that
 claims 100000 x 100000 pixels (a decompression bomb) costs a few microseconds, not gigabytes.
@@ -23,6 +23,11 @@ SUPPORTED_FORMATS = "JPEG, PNG, BMP or WebP"
 # The principal point may lie outside the image (crops), but not absurdly far: beyond this many image
 # widths/heights from the image it is a unit or ordering mistake (e.g. cx given in metres or swapped).
 PRINCIPAL_POINT_TOLERANCE = 1.0
+# A focal length is plausible between these multiples of the image size (fx of the width, fy of the height):
+# fields of view from about 176 down to 0.06 degrees. Outside lies a unit mistake (metres, millimetres) or
+# a number no camera has, whose letterboxed K would overflow float32 on its way into the network.
+FOCAL_MIN_FRACTION = 0.02
+FOCAL_MAX_FRACTION = 1000.0
 
 
 @dataclass(frozen=True)
@@ -208,6 +213,23 @@ def check_principal_point(K: np.ndarray, width: int, height: int, from_matrix: b
             )
 
 
+def check_focal_lengths(K: np.ndarray, width: int, height: int, from_matrix: bool) -> None:
+    """fx and fy within FOCAL_MIN_FRACTION..FOCAL_MAX_FRACTION of the image's width and height, and a skew
+    no larger than fx: anything else is no camera, and would reach the network as inf or 0."""
+    for axis, (size, name) in enumerate(((width, "fx"), (height, "fy"))):
+        value = float(K[axis, axis])
+        if not FOCAL_MIN_FRACTION * size <= value <= FOCAL_MAX_FRACTION * size:
+            raise RequestError(
+                422,
+                f"focal length {value:g} px is implausible for an image {size} px "
+                f"{'wide' if axis == 0 else 'high'} (allowed {FOCAL_MIN_FRACTION:g} to "
+                f"{FOCAL_MAX_FRACTION:g} times that)",
+                field="K" if from_matrix else name,
+            )
+    if abs(float(K[0, 1])) > float(K[0, 0]):
+        raise RequestError(422, f"skew K[0][1] = {float(K[0, 1]):g} exceeds fx", field="K")
+
+
 # ----------------------------------------------------------------------------------------------------------
 # Network input
 
@@ -293,11 +315,13 @@ def decode_and_prepare(
     fast_jpeg_decode: bool,
 ) -> DecodedFrame:
     """The one path of the service and `LocalPredictor`: header checks before any decode (pixel limit,
-    principal point), decode (reduced for a large JPEG when `fast_jpeg_decode`), letterbox, normalise."""
+    principal point, focal lengths), decode (reduced for a large JPEG when `fast_jpeg_decode`), letterbox,
+    normalise."""
     started = time.perf_counter()
     header = read_image_header(data)
     check_pixel_limit(header, max_pixels)
     check_principal_point(K, header.width, header.height, K_from_matrix)
+    check_focal_lengths(K, header.width, header.height, K_from_matrix)
     reduction = jpeg_reduction(header, input_hw) if fast_jpeg_decode else 1
     image = _decode_checked(data, header, reduction)
     decoded = time.perf_counter()

@@ -11,6 +11,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from service.preprocessing import FOCAL_MAX_FRACTION, FOCAL_MIN_FRACTION
+
 CAMERA_FRAME = "opencv_camera"
 
 
@@ -81,6 +83,10 @@ IMAGE_MEDIA_TYPES = ("image/jpeg", "image/png", "image/bmp", "image/webp")
 # The rules no JSON Schema can state, since they depend on the image or on the loaded model.
 IMAGE_RULE = "JPEG, PNG, BMP or WebP; one that does not decode is a 400."
 PRINCIPAL_POINT_RULE = "at most one image size outside the image (a 422 otherwise)"
+FOCAL_LENGTH_RULE = (
+    f"{FOCAL_MIN_FRACTION:g} to {FOCAL_MAX_FRACTION:g} times the image's width (fx) or height (fy), "
+    "a 422 otherwise"
+)
 CLASSES_RULE = "names or ids of the model's classes (GET /v1/model); any other is a 422"
 THRESHOLD_RULE = "default: the engine's score_threshold (GET /v1/model)"
 SUPPRESS_DUPLICATES_RULE = (
@@ -129,8 +135,12 @@ class PredictJSONRequest(BaseModel):
         description=f"The encoded image in base64, optionally as a data: URL. {IMAGE_RULE}",
         json_schema_extra={"format": "byte"},
     )
-    fx: float | None = Field(None, gt=0, description="Focal length x in pixels of the original image.")
-    fy: float | None = Field(None, gt=0, description="Focal length y in pixels of the original image.")
+    fx: float | None = Field(
+        None, gt=0, description=f"Focal length x in pixels of the original image, {FOCAL_LENGTH_RULE}."
+    )
+    fy: float | None = Field(
+        None, gt=0, description=f"Focal length y in pixels of the original image, {FOCAL_LENGTH_RULE}."
+    )
     cx: float | None = Field(
         None, description=f"Principal point x in pixels of the original image, {PRINCIPAL_POINT_RULE}."
     )
@@ -140,7 +150,7 @@ class PredictJSONRequest(BaseModel):
     K: list[list[float]] | None = Field(
         None,
         description=f"Instead of fx..cy: the intrinsics as a 3x3 row-major array (pixels); its principal "
-        f"point {PRINCIPAL_POINT_RULE}.",
+        f"point {PRINCIPAL_POINT_RULE}; its focal lengths {FOCAL_LENGTH_RULE}; its skew at most fx.",
         json_schema_extra={"anyOf": [pinhole_matrix_schema(), {"type": "null"}]},
     )
     score_threshold: float | None = Field(

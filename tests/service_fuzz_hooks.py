@@ -5,9 +5,9 @@ contract states every rule it can; these three depend on the bytes of the image 
 so the fuzzer learns them here, as schemathesis intends for rules a schema cannot express:
 - an image must decode: the `binary` (multipart part) and `byte` (base64 JSON field) formats draw real
   JPEG, PNG, BMP and WebP files instead of arbitrary bytes;
-- the principal point lies at most one image size outside the image, and `classes` names the model's
-  classes: a schema-valid case that breaks either is not sent as a valid one (each is a 422 that
-  tests/test_service_app.py checks).
+- the principal point lies at most one image size outside the image, the focal lengths are 0.02 to 1000
+  times the image size, and `classes` names the model's classes: a schema-valid case that breaks any of
+  them is not sent as a valid one (each is a 422 that tests/test_service_app.py checks).
 Negative cases pass untouched, so every check still sees every way a request can violate the schema.
 """
 
@@ -21,6 +21,8 @@ import cv2
 import numpy as np
 import schemathesis
 from hypothesis import strategies as st
+
+from service.preprocessing import FOCAL_MAX_FRACTION, FOCAL_MIN_FRACTION
 
 WIDTH, HEIGHT = 64, 48  # every drawn image; the principal-point rule below is relative to it
 CLASSES_ENV = "TINYPOSE_FUZZ_CLASSES"  # the model's class names as a JSON list (from GET /v1/model)
@@ -56,6 +58,14 @@ def _principal_point_fits(cx: object, cy: object) -> bool:
     fits_x = not _number(cx) or -WIDTH <= cx <= 2 * WIDTH
     fits_y = not _number(cy) or -HEIGHT <= cy <= 2 * HEIGHT
     return fits_x and fits_y
+
+
+def _focal_lengths_fit(fx: object, fy: object, skew: object = 0.0) -> bool:
+    """The service's rule (FOCAL_MIN_FRACTION..FOCAL_MAX_FRACTION of the image size, skew at most fx)."""
+    fits_x = not _number(fx) or FOCAL_MIN_FRACTION * WIDTH <= fx <= FOCAL_MAX_FRACTION * WIDTH
+    fits_y = not _number(fy) or FOCAL_MIN_FRACTION * HEIGHT <= fy <= FOCAL_MAX_FRACTION * HEIGHT
+    fits_skew = not (_number(skew) and _number(fx)) or abs(skew) <= fx
+    return fits_x and fits_y and fits_skew
 
 
 def _known_class(item: object, names: list[str]) -> bool:
@@ -96,9 +106,14 @@ def filter_case(context, case) -> bool:  # noqa: ANN001 - schemathesis' HookCont
     body = case.body
     K = body.get("K")
     matrix = isinstance(K, list) and len(K) == 3 and all(isinstance(row, list) and len(row) == 3 for row in K)
-    if matrix and not _principal_point_fits(K[0][2], K[1][2]):
+    if matrix and not (
+        _principal_point_fits(K[0][2], K[1][2]) and _focal_lengths_fit(K[0][0], K[1][1], K[0][1])
+    ):
         return False
-    if not _principal_point_fits(body.get("cx"), body.get("cy")):
+    if not (
+        _principal_point_fits(body.get("cx"), body.get("cy"))
+        and _focal_lengths_fit(body.get("fx"), body.get("fy"))
+    ):
         return False
     names = os.environ.get(CLASSES_ENV)  # absent where the hooks were imported, not loaded by the fuzzer
     return names is None or _classes_known(body.get("classes"), json.loads(names))

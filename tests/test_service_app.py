@@ -158,6 +158,12 @@ def test_bad_images_are_4xx(client: TestClient, image: bytes, status: int, field
         ({**INTRINSICS, "fy": "-3"}, "fy"),
         ({**INTRINSICS, "cx": "5000"}, "cx"),
         ({**INTRINSICS, "cy": "-900"}, "cy"),
+        ({**INTRINSICS, "fx": "1e300"}, "fx"),  # finite, but inf once letterboxed into float32
+        ({**INTRINSICS, "fy": "5e-324"}, "fy"),  # > 0, yet 0 in float32
+        ({**INTRINSICS, "fx": "0.5"}, "fx"),  # metres, not pixels
+        ({"K": "[[1e300, 0, 320], [0, 500, 240], [0, 0, 1]]"}, "K"),
+        ({"K": "[[500, 0, 320], [0, 1e-3, 240], [0, 0, 1]]"}, "K"),
+        ({"K": "[[500, 1e300, 320], [0, 500, 240], [0, 0, 1]]"}, "K"),  # skew
         ({"fx": "500", "fy": "500", "cx": "320"}, "cy"),
         ({"K": "[[500, 0, 320], [0, 500, 240]]"}, "K"),
         ({"K": "[[500, 0, 320], [0, 500, 240], [0, 0, 2]]"}, "K"),
