@@ -53,6 +53,9 @@ from torch import nn
 from model.camera import LETTERBOX_PAD_RGB
 from model.config import ModelConfig
 from model.onnx_contract import (
+    ATTENTION_FUSED,
+    ATTENTION_KEY,
+    ATTENTION_STANDARD,
     FORMAT_VERSION,
     INPUT_NAMES,
     OBJECT_METADATA_KEYS,
@@ -74,7 +77,7 @@ TARGET_TENSORRT = "tensorrt"
 TARGETS: tuple[str, ...] = (TARGET_ONNXRUNTIME, TARGET_TENSORRT)
 DEFAULT_TARGET = TARGET_ONNXRUNTIME
 # `tinypose.attention` per target: what the graph's encoder attention is.
-ATTENTION_BY_TARGET = {TARGET_ONNXRUNTIME: "fused", TARGET_TENSORRT: "standard"}
+ATTENTION_BY_TARGET = {TARGET_ONNXRUNTIME: ATTENTION_FUSED, TARGET_TENSORRT: ATTENTION_STANDARD}
 
 # Ops the ONNX parser of TensorRT 8.5 imports (onnx-tensorrt 8.5 operators.md), restricted to those a
 # DETR-like graph can plausibly contain.
@@ -318,7 +321,7 @@ def export_onnx(
             raise ConfigError(f"target tensorrt: the graph holds ops TensorRT 8.5 cannot parse: "
                               f"{', '.join(sorted(missing))}")  # fmt: skip
     metadata = export_metadata(config, model_version, objects, score_threshold)
-    metadata[metadata_key("attention")] = ATTENTION_BY_TARGET[target]
+    metadata[ATTENTION_KEY] = ATTENTION_BY_TARGET[target]
     metadata[PRECISION_KEY] = PRECISION_FLOAT32
     for key, value in metadata.items():
         entry = proto.metadata_props.add()

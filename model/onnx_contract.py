@@ -39,6 +39,12 @@ PRECISION_KEY = "tinypose.precision"
 PRECISION_FLOAT32 = "float32"
 PRECISION_INT8 = "int8"
 PRECISIONS: tuple[str, ...] = (PRECISION_FLOAT32, PRECISION_INT8)
+# What the encoder attention of the graph is: "fused" (onnxruntime's com.microsoft.MultiHeadAttention, which
+# TensorRT cannot build) or "standard" (plain ONNX ops). None for engines exported before the key existed.
+ATTENTION_KEY = "tinypose.attention"
+ATTENTION_FUSED = "fused"
+ATTENTION_STANDARD = "standard"
+ATTENTIONS: tuple[str, ...] = (ATTENTION_FUSED, ATTENTION_STANDARD)
 
 
 def metadata_key(name: str) -> str:
@@ -71,7 +77,8 @@ class EngineMetadata:
     The object fields are None for an engine exported without object metadata (e.g. random init); when
     present they hold one entry per class index. `score_threshold` is the engine's default: what a request
     that names no threshold gets (`tinypose.score_threshold`, else DEFAULT_SCORE_THRESHOLD). `precision` is
-    `tinypose.precision` (float32 or int8; float32 where absent).
+    `tinypose.precision` (float32 or int8; float32 where absent); `attention` is `tinypose.attention`
+    (fused or standard; None where absent).
     """
 
     model_name: str
@@ -88,6 +95,7 @@ class EngineMetadata:
     diameters_m: tuple[float, ...] | None = None
     score_threshold: float = DEFAULT_SCORE_THRESHOLD
     precision: str = PRECISION_FLOAT32
+    attention: str | None = None
 
     def obj_id(self, class_id: int) -> int | None:
         """The BOP object id of a class index, or None when the engine does not know it."""
@@ -149,6 +157,11 @@ def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
         raise CheckpointError(
             path, f"metadata {PRECISION_KEY} is {precision!r}, expected one of {', '.join(PRECISIONS)}"
         )
+    attention = props.get(ATTENTION_KEY)
+    if attention is not None and attention not in ATTENTIONS:
+        raise CheckpointError(
+            path, f"metadata {ATTENTION_KEY} is {attention!r}, expected one of {', '.join(ATTENTIONS)}"
+        )
     return EngineMetadata(
         model_name=props.get(metadata_key("model_name"), Path(str(path)).stem),
         model_version=props.get(metadata_key("model_version"), "0"),
@@ -164,6 +177,7 @@ def parse_metadata(props: dict[str, str], path: object) -> EngineMetadata:
         diameters_m=diameters,
         score_threshold=score_threshold,
         precision=precision,
+        attention=attention,
     )
 
 

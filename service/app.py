@@ -20,7 +20,7 @@ from service.batching import InferenceScheduler
 from service.demo import add_demo_routes
 from service.deps import AppState, RouteAuth
 from service.draining import Drain, DrainMiddleware
-from service.engine import Engine, load_engine
+from service.engine import Engine, load_engine, provider_mismatch
 from service.engine_mode import plan_engine
 from service.metrics import ServiceMetrics
 from service.middleware import RequestMetricsMiddleware, install_error_handlers, log
@@ -43,6 +43,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             settings.intra_op_spin_between_calls,
         )  # fmt: skip
     state.metrics.model_load_seconds.set(state.engine.load_seconds)
+    mismatch = provider_mismatch(state.engine.metadata, state.engine.providers)
+    if mismatch:
+        log.warning("engine %s: %s", state.engine.path, mismatch)
     started = time.perf_counter()
     state.engine.warm_up(settings.warmup_runs, settings.batch_max_size)
     state.plan = plan = plan_engine(settings, state.engine)  # auto times batch against parallel calls

@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from model.errors import CheckpointError
-from model.onnx_contract import INPUT_NAMES, OUTPUT_NAMES, EngineMetadata, parse_metadata
+from model.onnx_contract import ATTENTION_FUSED, INPUT_NAMES, OUTPUT_NAMES, EngineMetadata, parse_metadata
+
+TENSORRT_PROVIDER = "TensorrtExecutionProvider"
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,22 @@ class Engine:
         if runs and max_batch > 1:
             self.run(*self.dummy_inputs(max_batch))
         return time.perf_counter() - started
+
+
+def provider_mismatch(metadata: EngineMetadata, providers: list[str]) -> str | None:
+    """Why the engine will not run as fast as its providers promise, or None.
+
+    A graph exported for onnxruntime (fused attention, com.microsoft.MultiHeadAttention) loads under
+    TensorRT, but TensorRT cannot build that op: onnxruntime cuts the graph around every attention block
+    and runs those on another provider, so the engine works, slowly. `--target tensorrt` writes the graph
+    TensorRT builds whole."""
+    if TENSORRT_PROVIDER in providers and metadata.attention == ATTENTION_FUSED:
+        return (
+            "the engine's attention is fused for onnxruntime (tinypose.attention = fused), which TensorRT "
+            "cannot build; it runs outside TensorRT. For TensorRT, export with `tinypose export --target "
+            "tensorrt`"
+        )
+    return None
 
 
 def load_engine(

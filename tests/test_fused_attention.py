@@ -66,6 +66,21 @@ def test_the_service_serves_both_targets(engines, which: str) -> None:
     images = np.zeros((1, 3, 192, 256), np.float32)
     outputs = engine.run(images, default_intrinsics(192, 256)[None].numpy())
     assert np.isfinite(outputs.translations).all()
+    assert engine.metadata.attention == ("fused" if which == "onnxruntime" else "standard")
+
+
+def test_a_fused_engine_under_tensorrt_is_named_at_start_up(engines) -> None:
+    """TensorRT cannot build the fused op; onnxruntime would quietly run the attention elsewhere."""
+    from service.engine import load_engine, provider_mismatch
+
+    standard, fused = engines
+    fused_meta = load_engine(fused, ["CPUExecutionProvider"], spin=False).metadata
+    standard_meta = load_engine(standard, ["CPUExecutionProvider"], spin=False).metadata
+    on_jetson = ["TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider"]
+    assert "--target tensorrt" in provider_mismatch(fused_meta, on_jetson)
+    assert provider_mismatch(standard_meta, on_jetson) is None
+    assert provider_mismatch(fused_meta, ["CPUExecutionProvider"]) is None
+    assert provider_mismatch(fused_meta, ["CUDAExecutionProvider", "CPUExecutionProvider"]) is None
 
 
 def test_the_deprecated_boolean_still_picks_the_graph() -> None:

@@ -186,7 +186,7 @@ def test_float_layers_keep_their_nodes_out_of_the_selection(engines):
     assert not [name for name in kept if "/mlp/fc2/" in name]
 
 
-def test_precision_metadata_is_validated():
+def test_precision_and_attention_metadata_are_validated():
     base = {
         "tinypose.format_version": "1", "tinypose.class_names": '["a"]', "tinypose.input_height": "64",
         "tinypose.input_width": "64", "tinypose.image_mean": "[0, 0, 0]", "tinypose.image_std": "[1, 1, 1]",
@@ -196,6 +196,10 @@ def test_precision_metadata_is_validated():
     assert parse_metadata({**base, PRECISION_KEY: "int8"}, "x.onnx").precision == "int8"
     with pytest.raises(CheckpointError, match="tinypose.precision"):
         parse_metadata({**base, PRECISION_KEY: "int4"}, "x.onnx")
+    assert parse_metadata(base, "x.onnx").attention is None  # engines from before tinypose.attention
+    assert parse_metadata({**base, "tinypose.attention": "fused"}, "x.onnx").attention == "fused"
+    with pytest.raises(CheckpointError, match="tinypose.attention"):
+        parse_metadata({**base, "tinypose.attention": "flash"}, "x.onnx")
 
 
 def test_parts_and_calibration_frames(dataset):
