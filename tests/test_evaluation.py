@@ -48,6 +48,9 @@ class PainterRenderer:
         self.hw = (height, width)
         self.meshes: dict = {}
 
+    def use_size(self, width: int, height: int) -> None:
+        self.hw = (height, width)
+
     def add_mesh(self, key, vertices_mm, faces) -> None:
         self.meshes[key] = (trimesh.Trimesh(vertices=vertices_mm, faces=faces, process=False), {})
 

@@ -36,22 +36,22 @@ class Agreement:
 
 
 class GroundTruthRenderer:
-    """The models with their own appearance on one renderer per image size."""
+    """The models with their own appearance on one renderer; `use_size` follows each record's image size."""
 
     def __init__(self, models: list[Any]) -> None:
         self.models = {m.obj_id: m for m in models}
-        self._renderers: dict[tuple[int, int], Any] = {}
+        self._renderer_instance: Any = None
 
     def _renderer(self, width: int, height: int) -> Any:
         from training.synthesis.renderer import Renderer
 
-        key = (width, height)
-        if key not in self._renderers:
+        if self._renderer_instance is None:
             renderer = Renderer(width, height)
             for m in self.models.values():
                 renderer.add_mesh(m.obj_id, m.vertices, m.faces, m.colors, m.normals, m.uv, m.texture)
-            self._renderers[key] = renderer
-        return self._renderers[key]
+            self._renderer_instance = renderer
+        self._renderer_instance.use_size(width, height)
+        return self._renderer_instance
 
     def render(self, record: Any) -> GroundTruthRender:
         """The record's instances at their ground-truth poses, lit by a head light (as from the camera)."""

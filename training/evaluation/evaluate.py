@@ -200,7 +200,8 @@ def evaluate_predictions(
     `targets` (training.bop.Target) restricts the evaluated (scene, image, object) triples. BOP19 uses
     `bop_targets`, else `targets`, else enumerates them like bop_toolkit (instances with visib_fract >= 0.1).
     `load_depth(record)` gives depth in mm and `renderer_factory(width, height)` a
-    `training.synthesis.renderer.Renderer`; both are needed for VSD. The training loop calls this with
+    `training.synthesis.renderer.Renderer` (made once; `use_size` follows each image); both are needed for
+    VSD. The training loop calls this with
     `EvaluationConfig(bop=False)` for the validation ADD-S AUC.
     """
     grouped = _group_predictions(predictions)
@@ -287,7 +288,7 @@ def bop19_scores(
     vertices = {obj: np.asarray(m.vertices_mm, dtype=np.float64) for obj, m in models.items()}
 
     with_vsd = config.vsd and load_depth is not None and renderer_factory is not None
-    renderers: dict[tuple[int, int], Any] = {}
+    depth_renders = _DepthRenders(renderer_factory) if with_vsd else None
     depth_cache: dict[tuple[int, int], np.ndarray | None] = {}
     errors: list[bop19.EstimateErrors] = []
     for est_id, est in enumerate(kept):
@@ -305,7 +306,7 @@ def bop19_scores(
                 with_vsd = False
                 LOG.warning("no depth for scene %s image %s: AR_VSD is left out", *key)
             else:
-                render = _depth_renderer(renderers, renderer_factory, record, model)
+                render = depth_renders.for_record(record, model)
         entry = bop19.EstimateErrors(pred.scene_id, pred.im_id, pred.obj_id, float(pred.score), est_id)
         t_est_mm = np.asarray(pred.t_m, dtype=np.float64) * MM_PER_M
         for gt_id, gt in enumerate(record.instances):
@@ -329,17 +330,27 @@ def bop19_scores(
     return bop19.average_recall(gts, targets, errors, diameters, widths, with_vsd=with_vsd)
 
 
-def _depth_renderer(renderers: dict, factory: Callable[[int, int], Any], record: Any, model: Any):
-    size = (int(record.width), int(record.height))
-    if size not in renderers:
-        renderers[size] = (factory(*size), set())
-    renderer, meshes = renderers[size]
-    if model.obj_id not in meshes:
-        renderer.add_mesh(model.obj_id, np.asarray(model.vertices_mm), np.asarray(model.faces))
-        meshes.add(model.obj_id)
-    K = record.K
+class _DepthRenders:
+    """One depth renderer for every image size (`use_size` switches its framebuffers), made on first use
+    and given each object's mesh once."""
 
-    def render_depth(R: np.ndarray, t_mm: np.ndarray) -> np.ndarray:
-        return np.asarray(renderer.render_depth(model.obj_id, R, np.asarray(t_mm).reshape(3), K), np.float64)
+    def __init__(self, factory: Callable[[int, int], Any]) -> None:
+        self.factory = factory
+        self.renderer: Any = None
+        self.meshes: set[int] = set()
 
-    return render_depth
+    def for_record(self, record: Any, model: Any) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        size = (int(record.width), int(record.height))
+        if self.renderer is None:
+            self.renderer = self.factory(*size)
+        if model.obj_id not in self.meshes:
+            self.renderer.add_mesh(model.obj_id, np.asarray(model.vertices_mm), np.asarray(model.faces))
+            self.meshes.add(model.obj_id)
+        renderer, K = self.renderer, record.K
+
+        def render_depth(R: np.ndarray, t_mm: np.ndarray) -> np.ndarray:
+            renderer.use_size(*size)
+            depth = renderer.render_depth(model.obj_id, R, np.asarray(t_mm).reshape(3), K)
+            return np.asarray(depth, np.float64)
+
+        return render_depth
