@@ -92,9 +92,12 @@ def analyse(samples: list[Sample], warmup_s: float, duration_s: float) -> SoakRe
 
 
 def soak(model: Path, duration_s: float, warmup_s: float, interval_s: float,
-         serve_args: list[str]) -> tuple[Report, SoakResult, list[Sample]]:  # fmt: skip
+         serve_args: list[str]) -> tuple[Report, SoakResult, list[Sample], str]:  # fmt: skip
+    """The load, the memory analysis, the samples and the engine mode the server chose (GET /v1/model):
+    parallel holds a second session, so it decides the memory a replica needs."""
     image = synthetic_jpeg(480, 640)
     process, url = start_server(model, serve_args)
+    engine_mode = str(httpx.get(url + "/v1/model", timeout=5).json().get("engine_mode", "unknown"))
     reports: list[Report] = []
     samples: list[Sample] = []
     try:
@@ -117,7 +120,7 @@ def soak(model: Path, duration_s: float, warmup_s: float, interval_s: float,
     finally:
         process.terminate()
         process.wait(timeout=60)
-    return reports[0], analyse(samples, warmup_s, duration_s), samples
+    return reports[0], analyse(samples, warmup_s, duration_s), samples, engine_mode
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,11 +136,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--duration must be in (0, {MAX_DURATION_S:g}]")
     if not 0 <= args.warmup < args.duration or args.interval <= 0:
         parser.error("--warmup must be below --duration and --interval above 0")
-    report, result, samples = soak(args.model, args.duration, args.warmup, args.interval,
+    report, result, samples, engine_mode = soak(args.model, args.duration, args.warmup, args.interval,
                                    args.serve_args.split())  # fmt: skip
     print_report(report)
     verdict = "met" if result.flat else "MISSED"
-    print(f"engine {args.model.name}, {os.cpu_count()} CPUs, {len(samples)} samples ({args.interval:g} s)")
+    print(f"engine {args.model.name} in {engine_mode} mode, {os.cpu_count()} CPUs, {len(samples)} samples "
+          f"({args.interval:g} s)")  # fmt: skip
     print(f"resident memory: {result.rss_first_mib:.0f} MiB as the load began; after {args.warmup:g} s: "
           f"min {result.rss_min_mib:.1f}, max {result.rss_max_mib:.1f}, last {result.rss_last_mib:.1f} MiB, "
           f"spread {result.rss_spread:.2%} (target <= {FLAT_TARGET:.0%}: {verdict}), "
@@ -145,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"server CPU {result.cpu_cores:.2f} cores; throughput by minute (req/s): {result.per_minute_rps}")
     if args.json:
         samples_json = [asdict(s) for s in samples]
-        payload = {"report": asdict(report), "result": asdict(result), "samples": samples_json}
+        payload = {"report": asdict(report), "result": asdict(result), "engine_mode": engine_mode,
+                   "samples": samples_json}  # fmt: skip
         args.json.write_text(json.dumps(payload, indent=2))
     return 0 if result.flat else 1
 
