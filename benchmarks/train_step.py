@@ -56,10 +56,14 @@ def synthetic_batch(batch: int, size: int, objects: int, num_classes: int, point
 
 
 def forward_loss_flops(model, criterion, images, K, targets, size: int) -> float:  # noqa: ANN001
-    """FLOPs (2 x MAC) of one forward pass plus the losses, counted by torch's FlopCounterMode."""
+    """FLOPs (2 x MAC) of one forward pass plus the losses, counted by torch's FlopCounterMode, with the
+    global attention's CPU flash kernel counted too (torch's registry lacks it)."""
     from torch.utils.flop_counter import FlopCounterMode
 
-    with FlopCounterMode(display=False) as counter:  # with autograd on, as in training
+    from model.flops import cpu_attention_flop_mapping
+
+    counter = FlopCounterMode(display=False, custom_mapping=cpu_attention_flop_mapping())
+    with counter:  # with autograd on, as in training
         criterion(model(images, K), targets, (size, size))
     return float(counter.get_total_flops())
 

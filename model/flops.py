@@ -82,7 +82,7 @@ def count_flops(
     intrinsics = default_intrinsics(height, width)[None]
     was_training = model.training
     model.train(training)
-    counter = FlopCounterMode(display=False, custom_mapping=_cpu_attention_mapping())
+    counter = FlopCounterMode(display=False, custom_mapping=cpu_attention_flop_mapping())
     try:
         # Grad mode stays on: FlopCounterMode's module tracker asserts on parameter views made under no_grad.
         with counter:
@@ -96,9 +96,10 @@ def count_flops(
     return FlopCount(flops=int(counter.get_total_flops()), input_hw=(height, width), by_op=by_op)
 
 
-def _cpu_attention_mapping() -> dict:
-    """The CPU flash-attention kernel that SDPA dispatches to is missing from torch's FLOP registry;
-    count it like the other SDPA kernels (the two batched matmuls QK^T and AV)."""
+def cpu_attention_flop_mapping() -> dict:
+    """`custom_mapping` for FlopCounterMode: the CPU flash-attention kernel that SDPA dispatches to is
+    missing from torch's FLOP registry (without this its FLOPs count as 0); count it like the other SDPA
+    kernels (the two batched matmuls QK^T and AV)."""
     from torch.utils.flop_counter import sdpa_flop_count
 
     def cpu_flash_attention_flops(query, key, value, *args, out_shape=None, **kwargs) -> int:

@@ -10,7 +10,7 @@ import torch
 from model import camera, geometry
 from model.config import PoseHeadConfig, tiny
 from model.export import default_intrinsics
-from model.flops import count_parameters
+from model.flops import count_parameters, cpu_attention_flop_mapping
 from model.tinydetr_pose import build_model
 
 COCO_CONFIG = tiny(num_classes=91, class_names=tuple(f"coco_{i}" for i in range(91)))
@@ -41,6 +41,26 @@ def test_detection_part_has_lwdetr_tiny_parameter_count(coco_model):
 def test_inference_count_equals_a_single_group_build():
     single = build_model(COCO_CONFIG.replace(group_detr=1))
     assert count_parameters(single).training == count_parameters(build_model(COCO_CONFIG)).inference
+
+
+@pytest.mark.parametrize("tokens", [100, 1600])  # a window (explicit product), the global 640x640 (SDPA)
+@pytest.mark.parametrize("grad", [True, False])
+def test_attention_flops_are_counted_whichever_kernel_runs(tokens: int, grad: bool) -> None:
+    """The FLOP floors and bounds of the benchmarks count attention's QK^T and AV, also when SDPA runs
+    the CPU flash kernel that torch's FLOP registry does not know."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from model.vit import CAEAttention
+
+    dim = 192
+    attention = CAEAttention(dim, num_heads=12)
+    x = torch.zeros(2, tokens, dim)
+    counter = FlopCounterMode(display=False, custom_mapping=cpu_attention_flop_mapping())
+    with counter, torch.set_grad_enabled(grad):
+        attention(x)
+    projections = 2 * 2 * tokens * dim * (3 * dim + dim)  # qkv and proj, 2 x MAC, batch 2
+    products = 2 * 2 * 2 * tokens * tokens * dim  # QK^T and AV over all heads, 2 x MAC, batch 2
+    assert counter.get_total_flops() == projections + products
 
 
 def test_state_dict_keys_and_shapes_are_lwdetrs(coco_model, lwdetr_tiny_shapes):
