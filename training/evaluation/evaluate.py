@@ -201,8 +201,7 @@ def evaluate_predictions(
     `bop_targets`, else `targets`, else enumerates them like bop_toolkit (instances with visib_fract >= 0.1).
     `load_depth(record)` gives depth in mm and `renderer_factory(width, height)` a
     `training.synthesis.renderer.Renderer` (made once; `use_size` follows each image); both are needed for
-    VSD. The training loop calls this with
-    `EvaluationConfig(bop=False)` for the validation ADD-S AUC.
+    VSD. The training loop calls this with `EvaluationConfig(bop=False)` for the validation ADD-S AUC.
     """
     grouped = _group_predictions(predictions)
     symmetric = _symmetric_ids(models, config)
