@@ -27,6 +27,7 @@ serve: venv-serve
 lint: venv-dev
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/shellcheck scripts/*.sh .ci/run docker/*.sh
 
 test: venv-dev lint
 	$(BIN)/python -m pytest -q --durations=15

@@ -275,6 +275,27 @@ def test_resize_batch_keeps_the_targets_consistent():
     assert torch.equal(out_target["boxes"], target["boxes"])
 
 
+def test_time_limit_stops_with_a_checkpoint_that_resume_continues(fixture_data, tmp_path, capsys):
+    from training.loop import train
+
+    overrides = [
+        f"data.root={fixture_data}", f"runs_dir={tmp_path}", "epochs=2", "batch_size=1",
+        "max_steps_per_epoch=3", "data.val_split=", "name=budget", "time_limit_s=1e-9",
+    ]  # fmt: skip
+    run_dir = train(load_config(CI_CONFIG, overrides))
+    stopped = torch.load(run_dir / "last.pt", weights_only=True)["train_state"]
+    # The limit is checked after each optimiser step: one step, still inside the first epoch.
+    assert (stopped["step"], stopped["epoch"], stopped["batches_in_epoch"]) == (1, 0, 1)
+    assert not (run_dir / "results.csv").exists()
+    assert "stopped after step 1 of 6 (time_limit_s=1e-09)" in capsys.readouterr().out
+    train(load_config(CI_CONFIG, overrides), resume=True, resume_overrides=("time_limit_s=0",))
+    final = torch.load(run_dir / "last.pt", weights_only=True)["train_state"]
+    assert (final["step"], final["epoch"]) == (6, 2)
+    assert [int(r["step"]) for r in _rows(run_dir)] == [3, 6]
+    with pytest.raises(ConfigError, match="time_limit_s"):
+        load_config(CI_CONFIG, ["time_limit_s=-1"])
+
+
 @pytest.mark.slow
 def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
     runs = tmp_path / "runs"

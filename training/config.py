@@ -100,6 +100,10 @@ class TrainConfig:
     sync_bn: bool = True  # under DDP on CUDA
     val_every: int = 1  # epochs
     checkpoint_every_steps: int = 0  # also write last.pt inside an epoch (0: at epoch ends only)
+    # > 0: stop after the optimiser step that passes this many seconds of training in this process, with
+    # last.pt written, so that a job with a wall-clock budget (a rented GPU, a batch queue) ends cleanly and
+    # `--resume` continues it. 0: no limit.
+    time_limit_s: float = 0.0
     log_every: int = 10  # optimiser steps between TensorBoard points
     model: ModelConfig = field(default_factory=ModelConfig)
     init: InitConfig = field(default_factory=InitConfig)
@@ -121,6 +125,8 @@ class TrainConfig:
             raise ConfigError(f"optim.schedule: {self.optim.schedule!r} is not one of {', '.join(SCHEDULES)}")
         if self.optim.lr_drop_step < 0 or not 0 < self.optim.lr_drop_factor <= 1:
             raise ConfigError("optim.lr_drop_step must be >= 0 and optim.lr_drop_factor in (0, 1]")
+        if self.time_limit_s < 0:
+            raise ConfigError("time_limit_s must be >= 0 (0: no limit)")
         for name in ("epochs", "batch_size", "accumulate", "val_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1")
@@ -156,6 +162,7 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
 RESUMABLE_KEYS = frozenset(
     {
         "name", "runs_dir", "device", "epochs", "val_every", "checkpoint_every_steps", "log_every",
+        "time_limit_s",
         "data.root", "data.workers", "optim.lr_drop_step", "optim.lr_drop_factor", "ema.decay", "ema.tau",
     }
 )  # fmt: skip

@@ -234,8 +234,18 @@ class Trainer:
             print(
                 f"tinypose train: {self.run_dir} | {self.init_report} | {self.total_steps} steps", flush=True
             )
+        self._fit_started = time.monotonic()
+        self.stopped_by_time_limit = False
         while self.state.epoch < cfg.epochs:
             self.train_epoch()
+            if self.stopped_by_time_limit:
+                if self.dist.is_main:
+                    print(
+                        f"tinypose train: stopped after step {self.state.step} of {self.total_steps} "
+                        f"(time_limit_s={cfg.time_limit_s:g}); last.pt written, --resume continues",
+                        flush=True,
+                    )
+                break
             self.state.epoch += 1
             self.state.batches_in_epoch = 0
             self.end_epoch()
@@ -256,7 +266,7 @@ class Trainer:
         batches = iter(self.loader)
         self.ddp.train()
         sums: dict[str, float] = {}
-        images_seen, start = 0, time.perf_counter()
+        images_seen, steps_done, start = 0, 0, time.perf_counter()
         progress = tqdm(
             range(first_step, self.steps_per_epoch),
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -278,11 +288,29 @@ class Trainer:
                 for k, v in terms.items():
                     self.writer.add_scalar(f"train/{k}", v, self.state.step)
                 self.writer.add_scalar("train/lr", cfg.optim.lr * factor, self.state.step)
+            steps_done += 1
             if cfg.checkpoint_every_steps and self.state.step % cfg.checkpoint_every_steps == 0:
                 self.save_last()
-        steps_done = max(1, self.steps_per_epoch - first_step)
+            if self._time_is_up():
+                self.save_last()
+                self.stopped_by_time_limit = True
+                break
+        progress.close()
+        steps_done = max(1, steps_done)
         self._epoch_means = {k: v / steps_done for k, v in sums.items()}
         self._epoch_rate = images_seen / max(time.perf_counter() - start, 1e-9)
+
+    def _time_is_up(self) -> bool:
+        """Whether `time_limit_s` has passed; under DDP rank 0 decides, so every process stops together."""
+        limit = self.config.time_limit_s
+        if not limit:
+            return False
+        up = time.monotonic() - self._fit_started >= limit
+        if self.dist.enabled:
+            flag = torch.tensor([1.0 if up else 0.0], device=self.device)
+            torch.distributed.broadcast(flag, src=0)
+            up = bool(flag.item())
+        return up
 
     def train_step(self, batches: Iterator) -> dict[str, float]:
         cfg = self.config
