@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import onnx
@@ -22,6 +23,9 @@ NAME = "tinydetr_pose_synth_ycbv"
 @pytest.mark.slow
 def test_gpu_finetune_job_runs_on_the_cpu_and_brings_back_its_weights(tmp_path):
     out, work = tmp_path / "out", tmp_path / "work"
+    wheels = tmp_path / "wheels"  # a machine without some package gets it from WHEELS, offline
+    wheels.mkdir()
+    _write_wheel(wheels, "tinypose_job_probe", "RESULT = 42\n")
     env = {
         **os.environ,
         "PYTHON": sys.executable,
@@ -38,6 +42,7 @@ def test_gpu_finetune_job_runs_on_the_cpu_and_brings_back_its_weights(tmp_path):
         "PART_MIB": "8",  # smaller than the engine and the checkpoint: both come back in parts
         "VERSION": "job-test",
         "EXTRA": "val_every=100000 data.workers=0",
+        "WHEELS": str(wheels),
     }
     env.pop("MODELS", None)  # procedural colours on the bundled geometry: no textured scans needed
     result = subprocess.run(
@@ -45,6 +50,7 @@ def test_gpu_finetune_job_runs_on_the_cpu_and_brings_back_its_weights(tmp_path):
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     log = (out / "job.log").read_text()
+    assert (work / "site" / "tinypose_job_probe.py").read_text() == "RESULT = 42\n"
     assert "device=cpu gpus=1" in log
     assert "(time_limit_s=4); last.pt written" in log
     assert "resumed, changed optim.lr_drop_step, time_limit_s" in log
@@ -72,3 +78,18 @@ def test_gpu_finetune_job_runs_on_the_cpu_and_brings_back_its_weights(tmp_path):
     assert (out / "config.yaml").is_file() and (out / "results.csv").is_file()
     calibration = json.loads((out / "val_calibration.json").read_text())
     assert "served" in calibration and "auc_adds" in calibration  # scored on the exported engine
+
+
+def _write_wheel(folder: Path, module: str, source: str) -> Path:
+    """A minimal pure-Python wheel holding one module (PEP 427 layout)."""
+    info = f"{module}-0.1.dist-info"
+    path = folder / f"{module}-0.1-py3-none-any.whl"
+    with zipfile.ZipFile(path, "w") as wheel:
+        wheel.writestr(f"{module}.py", source)
+        wheel.writestr(f"{info}/METADATA", f"Metadata-Version: 2.1\nName: {module}\nVersion: 0.1\n")
+        wheel.writestr(
+            f"{info}/WHEEL",
+            "Wheel-Version: 1.0\nGenerator: tests\nRoot-Is-Purelib: true\nTag: py3-none-any\n",
+        )
+        wheel.writestr(f"{info}/RECORD", "")
+    return path
