@@ -18,8 +18,8 @@
 # Usage: scripts/gpu_finetune.sh OUT_DIR. Settings from the environment [defaults]:
 #   MODELS         YCB textured scans, one folder per object [none: procedural colours on the bundled geometry]
 #   WORK           scratch folder for the data and the run [/tmp/tinypose-job]
-#   SPLITS         training splits as SEED:FOCAL_JITTER [11:0.2 13:0.3]; the model card's four are
-#                  "11:0.2 13:0.3 17:0.2 19:0.3"
+#   SPLITS         training splits as SEED:FOCAL_JITTER [11:0.2 13:0.3: the model card's two]; rendering is
+#                  cheap next to training, so more seeds ("11:0.2 13:0.3 17:0.2 19:0.3") add variety
 #   SCENES, IMAGES_PER_SCENE   per training split [30, 100]; VAL_IMAGES [100] (seed 12)
 #   TRAIN_SECONDS, DROP_SECONDS   training time at the constant rate, then at a tenth [240, 60]
 #   BATCH          images per GPU and optimiser step [32]
