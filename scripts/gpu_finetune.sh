@@ -111,6 +111,10 @@ split_list=$(IFS=,; echo "${train_splits[*]}")
 RUNS=$WORK/runs
 RUN=$RUNS/gpu-finetune
 rm -rf "$RUN"
+run_step() {  # the optimiser steps the run has done, from its last.pt
+    "$PY" -c "import sys, torch; print(torch.load(sys.argv[1], weights_only=True)['train_state']['step'])" \
+        "$RUN/last.pt"
+}
 train() {
     if [ "$GPUS" -gt 1 ]; then
         "$PY" -m torch.distributed.run --standalone --nproc_per_node "$GPUS" tinypose.py train "$@"
@@ -124,12 +128,12 @@ train --config configs/synth-ycbv.yaml --name gpu-finetune "runs_dir=$RUNS" "dat
     accumulate=1 "data.workers=$LOADERS" epochs=100000 checkpoint_every_steps=100 \
     "time_limit_s=$TRAIN_SECONDS" $EXTRA
 stamp "constant rate done"
-step=$("$PY" -c "import sys, torch; print(torch.load(sys.argv[1], weights_only=True)['train_state']['step'])" \
-    "$RUN/last.pt")
+step=$(run_step)
 if [ "$DROP_SECONDS" != 0 ]; then
     train --config configs/synth-ycbv.yaml --name gpu-finetune "runs_dir=$RUNS" --resume \
         "optim.lr_drop_step=$step" "time_limit_s=$DROP_SECONDS"
     stamp "rate drop done"
+    step=$(run_step)
 fi
 
 # 3. Export -------------------------------------------------------------------------------------------------
@@ -149,8 +153,8 @@ for file in "$EXPORTS/$NAME.onnx" "$EXPORTS/$NAME.pt"; do
     fi
 done
 cp "$RUN/config.yaml" "$OUT_DIR/"
-[ -f "$RUN/results.csv" ] && cp "$RUN/results.csv" "$OUT_DIR/"
-echo "gpu_finetune: step $("$PY" -c "import sys, torch; print(torch.load(sys.argv[1], weights_only=True)['train_state']['step'])" "$RUN/last.pt") reached; weights in $OUT_DIR"
+if [ -f "$RUN/results.csv" ]; then cp "$RUN/results.csv" "$OUT_DIR/"; fi
+echo "gpu_finetune: step $step reached; weights in $OUT_DIR"
 
 # 5. Served accuracy on val_synt (the weights are already safe) -----------------------------------------------
 "$PY" tinypose.py eval --onnx "$EXPORTS/$NAME.onnx" --data "$DATA" --split val_synt --no-bop --served \

@@ -235,10 +235,8 @@ class Trainer:
                 f"tinypose train: {self.run_dir} | {self.init_report} | {self.total_steps} steps", flush=True
             )
         self._fit_started = time.monotonic()
-        self.stopped_by_time_limit = False
         while self.state.epoch < cfg.epochs:
-            self.train_epoch()
-            if self.stopped_by_time_limit:
+            if not self.train_epoch():
                 if self.dist.is_main:
                     print(
                         f"tinypose train: stopped after step {self.state.step} of {self.total_steps} "
@@ -254,7 +252,8 @@ class Trainer:
         barrier(self.dist)
         return self.run_dir
 
-    def train_epoch(self) -> None:
+    def train_epoch(self) -> bool:
+        """One epoch from where the run is; False when `time_limit_s` stopped it (last.pt is then written)."""
         from tqdm import tqdm
 
         cfg = self.config
@@ -267,6 +266,7 @@ class Trainer:
         self.ddp.train()
         sums: dict[str, float] = {}
         images_seen, steps_done, start = 0, 0, time.perf_counter()
+        time_is_up = False
         progress = tqdm(
             range(first_step, self.steps_per_epoch),
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -289,16 +289,17 @@ class Trainer:
                     self.writer.add_scalar(f"train/{k}", v, self.state.step)
                 self.writer.add_scalar("train/lr", cfg.optim.lr * factor, self.state.step)
             steps_done += 1
-            if cfg.checkpoint_every_steps and self.state.step % cfg.checkpoint_every_steps == 0:
+            time_is_up = self._time_is_up()
+            every = cfg.checkpoint_every_steps
+            if time_is_up or (every and self.state.step % every == 0):
                 self.save_last()
-            if self._time_is_up():
-                self.save_last()
-                self.stopped_by_time_limit = True
+            if time_is_up:
                 break
         progress.close()
         steps_done = max(1, steps_done)
         self._epoch_means = {k: v / steps_done for k, v in sums.items()}
         self._epoch_rate = images_seen / max(time.perf_counter() - start, 1e-9)
+        return not time_is_up
 
     def _time_is_up(self) -> bool:
         """Whether `time_limit_s` has passed; under DDP rank 0 decides, so every process stops together."""
