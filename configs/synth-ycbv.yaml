@@ -9,8 +9,15 @@
 #   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
 #       --scenes 30 --images-per-scene 100 --seed 13 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
 #       --split train_synt2
-# The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The second
-# training split widens the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 17 --workers 2 --objects-per-image 3,5 --split train_synt3
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 19 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
+#       --split train_synt4
+# The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The second and
+# fourth training splits widen the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
+# Four splits of 3,000 images: rendering one costs 5-10x less than training on it, so the run sees each
+# image about once instead of memorising fewer.
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
 # * 6 of the 21 YCB-V objects (cracker box, tomato soup can, mustard bottle, bleach cleanser, mug, power
 #   drill): each object needs enough views in a few hours of CPU training; these six span boxes,
@@ -23,7 +30,7 @@
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.
 name: synth-ycbv
-epochs: 2
+epochs: 1
 batch_size: 4
 accumulate: 2
 sizes: []
@@ -43,7 +50,7 @@ init:
   path: model/weights/tinydetr_pose_synth_ycbv.pt
 data:
   root: data/synth-ycbv-tex
-  train_splits: [train_synt, train_synt2]
+  train_splits: [train_synt, train_synt2, train_synt3, train_synt4]
   val_split: val_synt
   objects: [2, 4, 5, 12, 14, 15]
   max_val_images: 60
@@ -54,7 +61,7 @@ optim:
   lr_encoder: 3.0e-4
   schedule: constant
   warmup_steps: 50
-  lr_drop_step: 1120
+  lr_drop_step: 1150
 ema:
   enabled: true
   decay: 0.996
