@@ -26,7 +26,8 @@
 #   objects stay 50-125 px tall, 3-8 patches; 5x fewer tokens than 640x640.
 # * Fine-tuned from the bundled checkpoint (no pretrained encoder can be downloaded here; the checkpoint
 #   knows the objects' geometry from untextured data) with one query group: 40 % cheaper steps than four,
-#   and the checkpoint's exported group is the one that trains.
+#   and the checkpoint's exported group is the one that trains. The bundled model itself is this config
+#   run from the previous version's checkpoint (init.path=...; the commands are in its model card).
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.
 name: synth-ycbv
