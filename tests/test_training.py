@@ -296,6 +296,28 @@ def test_time_limit_stops_with_a_checkpoint_that_resume_continues(fixture_data, 
         load_config(CI_CONFIG, ["time_limit_s=-1"])
 
 
+def test_curves_are_drawn_on_the_first_and_last_epoch_not_every_one(fixture_data, tmp_path, monkeypatch):
+    """results.csv gets every epoch; results.png (matplotlib) once a minute at most, and at the end."""
+    import training.run_log
+    from training.loop import train
+
+    drawn: list[int] = []
+    draw = training.run_log.plot_results
+
+    def counted(run_dir, history, columns):
+        drawn.append(len(history))
+        draw(run_dir, history, columns)
+
+    monkeypatch.setattr(training.run_log, "plot_results", counted)
+    overrides = [
+        f"data.root={fixture_data}", f"runs_dir={tmp_path}", "epochs=4", "batch_size=1",
+        "max_steps_per_epoch=1", "data.val_split=", "name=curves",
+    ]  # fmt: skip
+    run_dir = train(load_config(CI_CONFIG, overrides))
+    assert [int(r["epoch"]) for r in _rows(run_dir)] == [1, 2, 3, 4]
+    assert drawn == [1, 4] and (run_dir / "results.png").stat().st_size > 0
+
+
 @pytest.mark.slow
 def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
     runs = tmp_path / "runs"

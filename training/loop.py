@@ -33,7 +33,7 @@ from training.init_weights import initialise_weights
 from training.losses import SetCriterion
 from training.matcher import HungarianMatcher
 from training.optim import build_optimizer, lr_factor, set_lr
-from training.run_log import write_results
+from training.run_log import PLOT_EVERY_S, write_results
 from training.train_data import SkipSampler, build_data, resize_batch, step_input_size, targets_to
 from training.validation import validate
 
@@ -146,6 +146,7 @@ class Trainer:
         if resume_data:
             self._restore(resume_data)
         self.writer = None
+        self._plotted_at = -math.inf  # time.monotonic() of the last results.png
         if self.dist.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "config.yaml").write_text(config.to_yaml())
@@ -375,7 +376,11 @@ class Trainer:
                 self.state.best_metric = score
                 atomic_save(self._checkpoint(evaluated), self.run_dir / "best.pt")
             self.save_last()
-            write_results(self.run_dir, self.state.history)
+            now = time.monotonic()
+            plot = self.state.epoch == cfg.epochs or now - self._plotted_at >= PLOT_EVERY_S
+            write_results(self.run_dir, self.state.history, plot=plot)
+            if plot:
+                self._plotted_at = now
             if self.writer:
                 for k, v in {**self._epoch_means, **metrics}.items():
                     self.writer.add_scalar(f"epoch/{k}", v, self.state.epoch)

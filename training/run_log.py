@@ -1,4 +1,8 @@
-"""A run's log beside its checkpoints: `results.csv` (one row per epoch) and `results.png` (its curves)."""
+"""A run's log beside its checkpoints: `results.csv` (one row per epoch) and `results.png` (its curves).
+
+Drawing the curves with matplotlib costs about a second, more than a whole epoch of a small run, so the
+CSV is written every epoch and the picture at most every `PLOT_EVERY_S` seconds and at the end of the run.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +12,11 @@ import os
 from pathlib import Path
 from typing import Any
 
+PLOT_EVERY_S = 60.0
 
-def write_results(run_dir: Path, history: list[dict[str, Any]]) -> None:
-    """results.csv (one row per epoch, every key that any row has) and results.png."""
+
+def write_results(run_dir: Path, history: list[dict[str, Any]], plot: bool = True) -> None:
+    """results.csv (one row per epoch, every key that any row has) and, if `plot`, results.png."""
     columns: list[str] = []
     for row in history:
         columns += [k for k in row if k not in columns]
@@ -20,7 +26,8 @@ def write_results(run_dir: Path, history: list[dict[str, Any]]) -> None:
         writer.writeheader()
         writer.writerows(history)
     os.replace(tmp, run_dir / "results.csv")
-    plot_results(run_dir, history, columns)
+    if plot:
+        plot_results(run_dir, history, columns)
 
 
 def plot_results(run_dir: Path, history: list[dict[str, Any]], columns: list[str]) -> None:
