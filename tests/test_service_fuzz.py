@@ -17,10 +17,14 @@ import pytest
 import yaml
 
 from tests.service_exported_engine import REPO, running_server
-from tests.service_fuzz_hooks import CLASSES_ENV
 
 pytestmark = pytest.mark.slow
 MODEL = REPO / "model" / "weights" / "tinydetr_pose_synth_ycbv.onnx"
+HOOKS = REPO / "tests" / "service_fuzz_hooks.py"
+# The variable through which the hooks learn the model's classes. The hooks module is loaded only by the
+# fuzzer's process, never imported here: importing it registers its case filter with schemathesis for this
+# whole pytest process, where it would reject the in-process schemathesis test's cases.
+CLASSES_ENV = "TINYPOSE_FUZZ_CLASSES"
 SEED, EXAMPLES, TIME_LIMIT_S = 1, 10, 150
 # Idle engine threads yield the cores between operators: the fuzzer shares them with the server.
 SERVE_OPTIONS = ("--no-intra-op-spin", "--log-level", "warning")
@@ -32,6 +36,7 @@ def _schemathesis() -> str:
 
 def _fuzz(location: str, url: str, workdir: Path, api_key: str | None = None) -> None:
     """`schemathesis run` with every check against `url`; fails the test with its report on any finding."""
+    assert f'CLASSES_ENV = "{CLASSES_ENV}"' in HOOKS.read_text(), "the hooks read another variable"
     headers = {} if api_key is None else {"X-API-Key": api_key}
     classes = httpx.get(f"{url}/v1/model", headers=headers, timeout=30).json()["class_names"]
     python_path = os.pathsep.join(filter(None, [str(REPO / "tests"), os.environ.get("PYTHONPATH")]))

@@ -6,7 +6,8 @@ sizes and learning-rate schedule: the sampler skips the micro-batches the killed
 
 Run folder `runs/NAME/`: `config.yaml` (resolved), `last.pt` (model + optimiser + EMA + step state, written
 atomically at each epoch end and every `checkpoint_every_steps`), `best.pt` (the evaluated weights, EMA if
-enabled, of the best validation ADD-S AUC), `results.csv` / `results.png` (per epoch) and TensorBoard events.
+enabled, of the best validation ADD-S AUC), `results.csv` (per epoch), `results.png` (its curves, redrawn at
+most once a minute and at the end) and TensorBoard events.
 Distributed: launch with `torchrun --nproc_per_node N tinypose.py train ...` (NCCL on CUDA, gloo on CPU).
 """
 
