@@ -14,10 +14,16 @@
 #   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
 #       --scenes 30 --images-per-scene 100 --seed 19 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
 #       --split train_synt4
-# The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The second and
-# fourth training splits widen the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
-# Four splits of 3,000 images: rendering one costs 5-10x less than training on it, so the run sees each
-# image about once instead of memorising fewer.
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 23 --workers 2 --objects-per-image 3,5 --split train_synt5
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 29 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
+#       --split train_synt6
+# The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The even-numbered
+# training splits widen the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
+# Splits of 3,000 images: rendering one costs 5-10x less than training on it, so a run sees each image once
+# or twice instead of memorising fewer. The bundled model's last run trained on the two newest splits
+# (data.train_splits=[train_synt5,train_synt6]; its commands are in the model card).
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
 # * 6 of the 21 YCB-V objects (cracker box, tomato soup can, mustard bottle, bleach cleanser, mug, power
 #   drill): each object needs enough views in a few hours of CPU training; these six span boxes,
