@@ -22,8 +22,7 @@
 # The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The even-numbered
 # training splits widen the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
 # Splits of 3,000 images: rendering one costs 5-10x less than training on it, so a run sees each image once
-# or twice instead of memorising fewer. The bundled model's last run trained on the two newest splits
-# (data.train_splits=[train_synt5,train_synt6]; its commands are in the model card).
+# or twice instead of memorising fewer.
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
 # * 6 of the 21 YCB-V objects (cracker box, tomato soup can, mustard bottle, bleach cleanser, mug, power
 #   drill): each object needs enough views in a few hours of CPU training; these six span boxes,
@@ -33,7 +32,9 @@
 # * Fine-tuned from the bundled checkpoint (no pretrained encoder can be downloaded here; the checkpoint
 #   knows the objects' geometry from untextured data) with one query group: 40 % cheaper steps than four,
 #   and the checkpoint's exported group is the one that trains. The bundled model itself is this config
-#   run from the previous version's checkpoint (init.path=...; the commands are in its model card).
+#   run from the previous version's checkpoint on the two newest splits at half the rate (init.path,
+#   data.train_splits=[train_synt5,train_synt6], optim.lr*, epochs, optim.lr_drop_step: the commands are
+#   in its model card).
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.
 name: synth-ycbv
