@@ -16,6 +16,7 @@ from training.evaluation.served import (
     ThresholdPoint,
     box_iou,
     choose_threshold,
+    error_breakdown,
     load_served_engine,
     score_answers,
     serve_records,
@@ -80,6 +81,36 @@ def test_precision_recall_and_the_per_instance_report() -> None:
     assert by_object[(0, 2)].score == 0.3 and by_object[(0, 2)].adds_m == pytest.approx(0.02)
     assert by_object[(0, 2)].adds_over_diameter == pytest.approx(0.2)
     assert by_object[(1, 1)].score is None and not by_object[(1, 1)].found  # no detection of that object
+
+
+def test_the_wrong_detections_and_the_misses_are_sorted_by_cause() -> None:
+    mostly_hidden = SimpleNamespace(
+        obj_id=1, bbox_visib=(50, 50, 19, 19), visib_fract=0.3, R=np.eye(3), t_m=np.array([0, 0, 1.0])
+    )
+    records = [RECORDS[0], SimpleNamespace(scene_id=0, im_id=1, instances=[mostly_hidden])]
+    answers = [
+        [
+            _detection(1, 0.9, (10, 10, 50, 50)),  # right
+            _detection(1, 0.8, (12, 10, 50, 50)),  # the same object again
+            _detection(1, 0.7, (10, 10, 30, 30)),  # its object with a poor box (IoU 0.25)
+            _detection(1, 0.6, (100, 10, 140, 30)),  # object 2's box under object 1's label
+            _detection(2, 0.6, (300, 300, 340, 340)),  # on nothing annotated
+            _detection(2, 0.3, (100, 10, 140, 30)),  # object 2's right box, under the threshold
+        ],
+        [_detection(2, 0.7, (60, 50, 80, 70))],  # a third of the hidden object 1 (IoU 0.33)
+    ]
+    served = ServedAnswers(answers, obj_ids=(1, 2), default_threshold=0.5)
+    errors = error_breakdown(records, MODELS, served)
+    assert errors.wrong == {
+        "repeat": 1, "poor_box": 1, "wrong_object": 1, "part_of_another": 1, "background": 1
+    }  # fmt: skip
+    assert (errors.misses, errors.missed_under_threshold, errors.missed_mostly_visible) == (2, 1, 1)
+    scores = score_answers(records, MODELS, served)  # the same count of what is wrong and what is missed
+    assert sum(errors.wrong.values()) == scores.detections - scores.true_positives
+    assert errors.misses == scores.instances - scores.true_positives
+    assert "5 wrong detections" in errors.format() and "2 misses" in errors.format()
+    low = error_breakdown(records, MODELS, served, threshold=0.2)  # object 2 is found at 0.2
+    assert (low.misses, low.missed_under_threshold) == (1, 0)
 
 
 def test_the_threshold_to_serve() -> None:

@@ -58,7 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--served",
         action="store_true",
         help="with --onnx: also score the service's default answer (one detection per object above the "
-        "default threshold): precision, recall, and per instance its best detection's score, IoU and ADD-S",
+        "default threshold): precision, recall, what the wrong detections and the misses are, and per "
+        "instance its best detection's score, IoU and ADD-S",
     )
     parser.add_argument(
         "--keep-duplicates",
@@ -140,7 +141,7 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
     names = object_names(data)
     print(report.terminal_table(result, names))
     if args.served:
-        from training.evaluation.served import format_instances, score_answers, serve_records
+        from training.evaluation.served import error_breakdown, format_instances, score_answers, serve_records
 
         answers = serve_records(args.onnx, data.records, suppress_duplicates=not args.keep_duplicates)
         served = score_answers(data.records, data.models, answers)
@@ -148,7 +149,9 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
         print(f"served answer at score >= {answers.default_threshold:g}: precision {served.precision:.3f}, "
               f"recall {served.recall:.3f} ({served.true_positives} of {served.detections} detections "
               f"right, {served.instances} instances, IoU >= 0.5)")  # fmt: skip
-        summary["served"] = served.to_dict()
+        errors = error_breakdown(data.records, data.models, answers)
+        print(errors.format())
+        summary["served"] = {**served.to_dict(), "errors": errors.to_dict()}
         if args.calibrate:
             from training.evaluation.served import choose_threshold, threshold_sweep
 

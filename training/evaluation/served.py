@@ -172,6 +172,33 @@ def without_duplicates(served: ServedAnswers) -> ServedAnswers:
     return dataclasses.replace(served, answers=kept)
 
 
+def _known_truth(record: Any, known: set[int]) -> list[tuple[Any, np.ndarray]]:
+    """The record's instances of the engine's objects with a visible box, each with that box as xyxy."""
+    visible = [i for i in record.instances if i.bbox_visib[2] >= 0 and i.obj_id in known]
+    return [(i, xywh_to_xyxy(i.bbox_visib)) for i in visible]
+
+
+def _match_image(
+    truth: Sequence[tuple[Any, np.ndarray]], kept: Sequence[ServedDetection]
+) -> tuple[set[int], list[ServedDetection]]:
+    """Greedy matching in score order: the indices of the matched instances, and the detections that
+    matched none (each takes the not yet matched instance of its object it overlaps most, IoU >= 0.5)."""
+    matched: set[int] = set()
+    wrong = []
+    for det in sorted(kept, key=lambda d: -d.score):
+        candidates = [
+            (box_iou(det.box_xyxy, box), k)
+            for k, (inst, box) in enumerate(truth)
+            if inst.obj_id == det.obj_id and k not in matched
+        ]
+        best = max(candidates, default=(0.0, -1))
+        if best[0] >= IOU_MATCH:
+            matched.add(best[1])
+        else:
+            wrong.append(det)
+    return matched, wrong
+
+
 def score_answers(
     records: Sequence[Any], models: dict[int, Any], served: ServedAnswers, threshold: float | None = None
 ) -> ServedScores:
@@ -182,25 +209,12 @@ def score_answers(
     true_positives = detections = instances = 0
     per_instance = []
     for record, answer in zip(records, served.answers, strict=True):
-        truth = [
-            (i, xywh_to_xyxy(i.bbox_visib))
-            for i in record.instances
-            if i.bbox_visib[2] >= 0 and i.obj_id in known
-        ]
+        truth = _known_truth(record, known)
         instances += len(truth)
         kept = [d for d in answer if d.score >= threshold]
         detections += len(kept)
-        matched: set[int] = set()
-        for det in sorted(kept, key=lambda d: -d.score):
-            candidates = [
-                (box_iou(det.box_xyxy, box), k)
-                for k, (inst, box) in enumerate(truth)
-                if inst.obj_id == det.obj_id and k not in matched
-            ]
-            best = max(candidates, default=(0.0, -1))
-            if best[0] >= IOU_MATCH:
-                matched.add(best[1])
-                true_positives += 1
+        matched, _ = _match_image(truth, kept)
+        true_positives += len(matched)
         for inst, box in truth:
             model = models[inst.obj_id]
             mine = [(box_iou(d.box_xyxy, box), d) for d in answer if d.obj_id == inst.obj_id]
@@ -274,3 +288,76 @@ def choose_threshold(sweep: Sequence[ThresholdPoint], min_precision: float | Non
     return max(
         sweep, key=lambda p: (2 * p.precision * p.recall / max(p.precision + p.recall, 1e-9), -p.threshold)
     )
+
+
+# What a wrong detection is, first match wins: it repeats an instance of its object that a higher-scoring
+# detection already answered (box IoU >= 0.5), lies on one of its object's instances with a poor box (IoU
+# >= 0.1), lies on an instance of another object (IoU >= 0.5: the wrong label; >= 0.1: part of it), or on
+# none of the annotated instances (background, or one of the unannotated distractors).
+WRONG_KINDS = ("repeat", "poor_box", "wrong_object", "part_of_another", "background")
+TOUCH_IOU = 0.1
+# Misses by visibility (BOP's visib_fract): mostly hidden objects are the hard ones.
+VISIBLE_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class ServedErrors:
+    """Why the served answer at one threshold falls short: its wrong detections by kind (`WRONG_KINDS`) and
+    its misses, split into those whose object the answer holds with the right box under the threshold
+    (a score problem) and those it has no right box for (a detection problem), and by visibility."""
+
+    threshold: float
+    wrong: dict[str, int]
+    misses: int
+    missed_under_threshold: int
+    missed_mostly_visible: int  # visib_fract >= VISIBLE_FRACTION
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def format(self) -> str:
+        kinds = ", ".join(f"{kind.replace('_', ' ')} {n}" for kind, n in self.wrong.items())
+        return (
+            f"at score >= {self.threshold:g}: {sum(self.wrong.values())} wrong detections ({kinds}); "
+            f"{self.misses} misses ({self.missed_under_threshold} with the right box under the threshold, "
+            f"{self.missed_mostly_visible} of objects at least {VISIBLE_FRACTION:.0%} visible)"
+        )
+
+
+def error_breakdown(
+    records: Sequence[Any], models: dict[int, Any], served: ServedAnswers, threshold: float | None = None
+) -> ServedErrors:
+    """Sort the wrong detections and the misses of the served answer at `threshold` (default: the served
+    one) as `score_answers` counts them, so that a precision or recall short of its goal says what to
+    fix: the threshold, the duplicate suppression, the boxes, the labels or the detector."""
+    threshold = served.default_threshold if threshold is None else threshold
+    known = set(served.obj_ids)
+    wrong = dict.fromkeys(WRONG_KINDS, 0)
+    misses = under_threshold = mostly_visible = 0
+    for record, answer in zip(records, served.answers, strict=True):
+        truth = _known_truth(record, known)
+        matched, unmatched = _match_image(truth, [d for d in answer if d.score >= threshold])
+        for det in unmatched:
+            wrong[_wrong_kind(det, truth, matched)] += 1
+        for k, (inst, box) in enumerate(truth):
+            if k in matched:
+                continue
+            misses += 1
+            mostly_visible += float(inst.visib_fract) >= VISIBLE_FRACTION
+            under_threshold += any(
+                d.obj_id == inst.obj_id and d.score < threshold and box_iou(d.box_xyxy, box) >= IOU_MATCH
+                for d in answer
+            )
+    return ServedErrors(threshold, wrong, misses, under_threshold, mostly_visible)
+
+
+def _wrong_kind(det: ServedDetection, truth: Sequence[tuple[Any, np.ndarray]], matched: set[int]) -> str:
+    own = [(box_iou(det.box_xyxy, b), k) for k, (inst, b) in enumerate(truth) if inst.obj_id == det.obj_id]
+    if any(iou >= IOU_MATCH and k in matched for iou, k in own):
+        return "repeat"
+    if any(iou >= TOUCH_IOU for iou, _ in own):
+        return "poor_box"
+    other = max((box_iou(det.box_xyxy, box) for inst, box in truth if inst.obj_id != det.obj_id), default=0.0)
+    if other >= IOU_MATCH:
+        return "wrong_object"
+    return "part_of_another" if other >= TOUCH_IOU else "background"
