@@ -26,8 +26,8 @@
 #       --split train_synt8
 # The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The even-numbered
 # training splits widen the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
-# Splits of 3,000 images: rendering one costs 5-10x less than training on it, so a run sees each image once
-# or twice instead of memorising fewer.
+# Splits of 3,000 images: rendering one takes a third of one training pass over it or less, so a run sees
+# each image once or twice instead of memorising fewer.
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
 # * 6 of the 21 YCB-V objects (cracker box, tomato soup can, mustard bottle, bleach cleanser, mug, power
 #   drill): each object needs enough views in a few hours of CPU training; these six span boxes,
