@@ -100,7 +100,7 @@ def test_the_wrong_detections_and_the_misses_are_sorted_by_cause() -> None:
         [_detection(2, 0.7, (60, 50, 80, 70))],  # a third of the hidden object 1 (IoU 0.33)
     ]
     served = ServedAnswers(answers, obj_ids=(1, 2), default_threshold=0.5)
-    errors = error_breakdown(records, MODELS, served)
+    errors = error_breakdown(records, served)
     assert errors.wrong == {
         "repeat": 1, "poor_box": 1, "wrong_object": 1, "part_of_another": 1, "background": 1
     }  # fmt: skip
@@ -109,7 +109,7 @@ def test_the_wrong_detections_and_the_misses_are_sorted_by_cause() -> None:
     assert sum(errors.wrong.values()) == scores.detections - scores.true_positives
     assert errors.misses == scores.instances - scores.true_positives
     assert "5 wrong detections" in errors.format() and "2 misses" in errors.format()
-    low = error_breakdown(records, MODELS, served, threshold=0.2)  # object 2 is found at 0.2
+    low = error_breakdown(records, served, threshold=0.2)  # object 2 is found at 0.2
     assert (low.misses, low.missed_under_threshold) == (1, 0)
 
 

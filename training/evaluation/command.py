@@ -149,7 +149,7 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
         print(f"served answer at score >= {answers.default_threshold:g}: precision {served.precision:.3f}, "
               f"recall {served.recall:.3f} ({served.true_positives} of {served.detections} detections "
               f"right, {served.instances} instances, IoU >= 0.5)")  # fmt: skip
-        errors = error_breakdown(data.records, data.models, answers)
+        errors = error_breakdown(data.records, answers)
         print(errors.format())
         summary["served"] = {**served.to_dict(), "errors": errors.to_dict()}
         if args.calibrate:

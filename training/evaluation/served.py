@@ -325,7 +325,7 @@ class ServedErrors:
 
 
 def error_breakdown(
-    records: Sequence[Any], models: dict[int, Any], served: ServedAnswers, threshold: float | None = None
+    records: Sequence[Any], served: ServedAnswers, threshold: float | None = None
 ) -> ServedErrors:
     """Sort the wrong detections and the misses of the served answer at `threshold` (default: the served
     one) as `score_answers` counts them, so that a precision or recall short of its goal says what to
