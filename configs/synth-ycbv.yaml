@@ -29,8 +29,20 @@
 #   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
 #       --scenes 30 --images-per-scene 100 --seed 43 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
 #       --split train_synt10
-# The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The even-numbered
-# training splits widen the focal jitter to +-30 % so that cameras other than YCB-V's are covered.
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 47 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
+#       --split train_synt11
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 53 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
+#       --split train_synt12
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 59 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
+#       --split train_synt13
+#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
+#       --scenes 30 --images-per-scene 100 --seed 61 --workers 2 --objects-per-image 3,5 --split train_synt14
+# The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The splits made
+# with --camera-jitter 0.3 widen the focal jitter from +-20 % to +-30 % so that cameras other than YCB-V's
+# are covered.
 # Splits of 3,000 images: rendering one takes a third of one training pass over it or less, so a run sees
 # each image once or twice instead of memorising fewer.
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:
@@ -43,7 +55,7 @@
 #   knows the objects' geometry from untextured data) with one query group: 40 % cheaper steps than four,
 #   and the checkpoint's exported group is the one that trains. The bundled model itself is this config
 #   run from the previous version's checkpoint on the four newest splits at half the rate (init.path,
-#   data.train_splits=[train_synt7,...,train_synt10], optim.lr*, epochs, optim.lr_drop_step: the commands
+#   data.train_splits=[train_synt11,...,train_synt14], optim.lr*, epochs, optim.lr_drop_step: the commands
 #   are in its model card).
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.

@@ -18,8 +18,9 @@
 # Usage: scripts/gpu_finetune.sh OUT_DIR. Settings from the environment [defaults]:
 #   MODELS         YCB textured scans, one folder per object [none: procedural colours on the bundled geometry]
 #   WORK           scratch folder for the data and the run [/tmp/tinypose-job]
-#   SPLITS         training splits as SEED:FOCAL_JITTER [the model card's ten:
-#                  11:0.2 13:0.3 17:0.2 19:0.3 23:0.2 29:0.3 31:0.2 37:0.3 41:0.2 43:0.3];
+#   SPLITS         training splits as SEED:FOCAL_JITTER [the model card's fourteen:
+#                  11:0.2 13:0.3 17:0.2 19:0.3 23:0.2 29:0.3 31:0.2 37:0.3 41:0.2 43:0.3
+#                  47:0.3 53:0.3 59:0.3 61:0.2];
 #                  rendering is cheap next to training, so more seeds add variety
 #   SCENES, IMAGES_PER_SCENE   per training split [30, 100]; VAL_IMAGES [100] (seed 12)
 #   TRAIN_SECONDS, DROP_SECONDS   training time at the constant rate, then at a tenth [240, 60]
@@ -47,7 +48,7 @@ OUT_DIR=${1:?usage: scripts/gpu_finetune.sh OUT_DIR}
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 WORK=${WORK:-/tmp/tinypose-job}
-SPLITS=${SPLITS:-"11:0.2 13:0.3 17:0.2 19:0.3 23:0.2 29:0.3 31:0.2 37:0.3 41:0.2 43:0.3"}
+SPLITS=${SPLITS:-"11:0.2 13:0.3 17:0.2 19:0.3 23:0.2 29:0.3 31:0.2 37:0.3 41:0.2 43:0.3 47:0.3 53:0.3 59:0.3 61:0.2"}
 SCENES=${SCENES:-30}
 IMAGES_PER_SCENE=${IMAGES_PER_SCENE:-100}
 VAL_IMAGES=${VAL_IMAGES:-100}
