@@ -1,45 +1,12 @@
 # The embedded default: the six YCB-V objects of the bundled model on textured synthetic data
 # (`tinypose synth --models`), sized for a 2-core CPU. This is the recipe of the bundled model
-# (model/weights/, see its MODEL_CARD.md). Data, with the YCB textured scans in YCB_MODELS (one folder per
-# object, e.g. 025_mug/textured.obj; or BOP's ycbv_models/models):
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 11 --workers 2 --objects-per-image 3,5 --split train_synt
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 1 --images-per-scene 100 --seed 12 --workers 2 --objects-per-image 3,5 --split val_synt
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 13 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt2
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 17 --workers 2 --objects-per-image 3,5 --split train_synt3
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 19 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt4
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 23 --workers 2 --objects-per-image 3,5 --split train_synt5
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 29 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt6
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 31 --workers 2 --objects-per-image 3,5 --split train_synt7
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 37 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt8
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 41 --workers 2 --objects-per-image 3,5 --split train_synt9
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 43 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt10
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 47 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt11
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 53 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt12
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 59 --workers 2 --objects-per-image 3,5 --camera-jitter 0.3 \
-#       --split train_synt13
-#   tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS --objects ycbv:2,4,5,12,14,15 \
-#       --scenes 30 --images-per-scene 100 --seed 61 --workers 2 --objects-per-image 3,5 --split train_synt14
+# (model/weights/, see its MODEL_CARD.md). Data: the splits of configs/synth-ycbv-splits.txt (seed, focal
+# jitter, size of each), rendered with the YCB textured scans in YCB_MODELS (one folder per object, e.g.
+# 025_mug/textured.obj; or BOP's ycbv_models/models) by
+#   YCB_MODELS=... scripts/render_synth_ycbv.sh [SPLIT ...]
+# which runs, per split, `tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS
+# --objects ycbv:2,4,5,12,14,15 --workers 2 --objects-per-image 3,5 --scenes SCENES --images-per-scene 100
+# --seed SEED --camera-jitter JITTER --split NAME`.
 # The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The splits made
 # with --camera-jitter 0.3 widen the focal jitter from +-20 % to +-30 % so that cameras other than YCB-V's
 # are covered.
