@@ -25,15 +25,15 @@ def _run(*splits: str, **env: str) -> subprocess.CompletedProcess:
 
 def test_the_split_list_is_well_formed():
     rows = _rows()
-    assert all(len(row) == 4 for row in rows), rows
+    assert all(len(row) == 5 for row in rows), rows
     names = [row[0] for row in rows]
     seeds = [int(row[1]) for row in rows]
     assert len(set(names)) == len(names) and len(set(seeds)) == len(seeds)
     assert "val_synt" in names and sum(name.startswith("train_") for name in names) >= 1
-    assert all(0.0 <= float(row[2]) < 1.0 and int(row[3]) >= 1 for row in rows)
+    assert all(0.0 <= float(row[2]) < 1.0 and int(row[3]) >= 1 and int(row[4]) >= 0 for row in rows)
 
 
-def test_named_splits_render_with_their_seed_jitter_and_size():
+def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
     result = _run("train_synt2", "val_synt")
     assert result.returncode == 0, result.stderr
     commands = [line for line in result.stdout.splitlines() if line.startswith("synth ")]
@@ -45,6 +45,7 @@ def test_named_splits_render_with_their_seed_jitter_and_size():
         assert argv[argv.index("--seed") + 1] == row[1]
         assert argv[argv.index("--camera-jitter") + 1] == row[2]
         assert argv[argv.index("--scenes") + 1] == row[3]
+        assert argv[argv.index("--model-distractors") + 1] == row[4]
         assert argv[argv.index("--models") + 1] == "/scans"
         assert argv[argv.index("--out") + 1] == "/tmp/data"
         assert argv[argv.index("--objects") + 1] == "ycbv:2,4,5,12,14,15"

@@ -352,6 +352,13 @@ def test_cli_registers_synth() -> None:
     assert config.objects == "ycbv:1,2" and config.scenes == 2 and config.camera.width == 128
     with pytest.raises(ConfigError, match="camera"):
         config_from_args(parser.parse_args(["synth", "--out", "x", "--camera", "1,2,3"]))
+    both = config_from_args(
+        parser.parse_args(["synth", "--out", "x", "--objects-per-image", "2,4", "--model-distractors", "6"])
+    )
+    assert (both.scene.min_objects, both.scene.max_objects, both.scene.max_model_distractors) == (2, 4, 6)
+    assert config_from_args(parser.parse_args(["synth", "--out", "x"])).scene.max_model_distractors == 3
+    with pytest.raises(ConfigError, match="--model-distractors"):
+        config_from_args(parser.parse_args(["synth", "--out", "x", "--model-distractors", "-1"]))
 
 
 def test_closed_outward_surfaces_are_recognised() -> None:

@@ -71,6 +71,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "size)",
     )
     p.add_argument("--objects-per-image", default=None, help="MIN,MAX annotated objects per image")
+    p.add_argument(
+        "--model-distractors",
+        type=int,
+        default=None,
+        metavar="MAX",
+        help="at most this many unannotated models of --models (those --objects leaves out) standing among "
+        "the objects of an image, uniform from 0 (default 3): the objects a detector must learn to pass over",
+    )
     p.add_argument("--backgrounds", default=None, help="folder of background photos (else procedural only)")
     p.add_argument("--preset", default="default", choices=("default", "ci"))
     p.add_argument("--split", default=None, help="split folder name (default: train_synt, as in BOP)")
@@ -124,6 +132,9 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
         except ValueError as err:
             raise ConfigError(f"--objects-per-image wants MIN,MAX, got {args.objects_per_image!r}") from err
         changes["scene"] = replace(config.scene, min_objects=lo, max_objects=hi)
+    if args.model_distractors is not None:
+        scene = changes.get("scene", config.scene)
+        changes["scene"] = replace(scene, max_model_distractors=args.model_distractors)
     if args.backgrounds:
         changes["background"] = replace(config.background, image_dir=args.backgrounds)
     return replace(config, camera=camera, **changes)

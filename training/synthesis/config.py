@@ -100,6 +100,11 @@ class SceneConfig:
             )
         if not 0 < self.tz_range_mm[0] <= self.tz_range_mm[1]:
             raise ConfigError(f"scene.tz_range_mm must be increasing and positive, got {self.tz_range_mm}")
+        if self.max_model_distractors < 0:
+            raise ConfigError(
+                "scene.max_model_distractors (--model-distractors) must be >= 0, "
+                f"got {self.max_model_distractors}"
+            )
 
 
 @dataclass(frozen=True)
