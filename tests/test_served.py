@@ -87,7 +87,8 @@ def test_the_wrong_detections_and_the_misses_are_sorted_by_cause() -> None:
     mostly_hidden = SimpleNamespace(
         obj_id=1, bbox_visib=(50, 50, 19, 19), visib_fract=0.3, R=np.eye(3), t_m=np.array([0, 0, 1.0])
     )
-    records = [RECORDS[0], SimpleNamespace(scene_id=0, im_id=1, instances=[mostly_hidden])]
+    unknown = _instance(3, (0, 0, 9, 9))  # annotated, but not one of the engine's objects
+    records = [RECORDS[0], SimpleNamespace(scene_id=0, im_id=1, instances=[mostly_hidden, unknown])]
     answers = [
         [
             _detection(1, 0.9, (10, 10, 50, 50)),  # right
@@ -97,18 +98,23 @@ def test_the_wrong_detections_and_the_misses_are_sorted_by_cause() -> None:
             _detection(2, 0.6, (300, 300, 340, 340)),  # on nothing annotated
             _detection(2, 0.3, (100, 10, 140, 30)),  # object 2's right box, under the threshold
         ],
-        [_detection(2, 0.7, (60, 50, 80, 70))],  # a third of the hidden object 1 (IoU 0.33)
+        [
+            _detection(2, 0.7, (60, 50, 80, 70)),  # a third of the hidden object 1 (IoU 0.33)
+            _detection(1, 0.6, (0, 0, 10, 10)),  # on object 3, which the engine does not know
+        ],
     ]
     served = ServedAnswers(answers, obj_ids=(1, 2), default_threshold=0.5)
     errors = error_breakdown(records, served)
     assert errors.wrong == {
-        "repeat": 1, "poor_box": 1, "wrong_object": 1, "part_of_another": 1, "background": 1
+        "repeat": 1, "poor_box": 1, "wrong_object": 1, "unknown_object": 1, "part_of_another": 1,
+        "background": 1,
     }  # fmt: skip
     assert (errors.misses, errors.missed_under_threshold, errors.missed_mostly_visible) == (2, 1, 1)
     scores = score_answers(records, MODELS, served)  # the same count of what is wrong and what is missed
     assert sum(errors.wrong.values()) == scores.detections - scores.true_positives
     assert errors.misses == scores.instances - scores.true_positives
-    assert "5 wrong detections" in errors.format() and "2 misses" in errors.format()
+    assert "6 wrong detections" in errors.format() and "unknown object 1" in errors.format()
+    assert "2 misses" in errors.format()
     low = error_breakdown(records, served, threshold=0.2)  # object 2 is found at 0.2
     assert (low.misses, low.missed_under_threshold) == (1, 0)
 

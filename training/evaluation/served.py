@@ -172,10 +172,14 @@ def without_duplicates(served: ServedAnswers) -> ServedAnswers:
     return dataclasses.replace(served, answers=kept)
 
 
+def _visible_truth(record: Any) -> list[tuple[Any, np.ndarray]]:
+    """The record's instances with a visible box, each with that box as xyxy."""
+    return [(i, xywh_to_xyxy(i.bbox_visib)) for i in record.instances if i.bbox_visib[2] >= 0]
+
+
 def _known_truth(record: Any, known: set[int]) -> list[tuple[Any, np.ndarray]]:
     """The record's instances of the engine's objects with a visible box, each with that box as xyxy."""
-    visible = [i for i in record.instances if i.bbox_visib[2] >= 0 and i.obj_id in known]
-    return [(i, xywh_to_xyxy(i.bbox_visib)) for i in visible]
+    return [(i, box) for i, box in _visible_truth(record) if i.obj_id in known]
 
 
 def _match_image(
@@ -292,9 +296,11 @@ def choose_threshold(sweep: Sequence[ThresholdPoint], min_precision: float | Non
 
 # What a wrong detection is, first match wins: it repeats an instance of its object that a higher-scoring
 # detection already answered (box IoU >= 0.5), lies on one of its object's instances with a poor box (IoU
-# >= 0.1), lies on an instance of another object (IoU >= 0.5: the wrong label; >= 0.1: part of it), or on
-# none of the annotated instances (background, or one of the unannotated distractors).
-WRONG_KINDS = ("repeat", "poor_box", "wrong_object", "part_of_another", "background")
+# >= 0.1), lies on an instance of another object the engine knows (IoU >= 0.5: the wrong label), on an
+# annotated object the engine does not know (IoU >= 0.5: a BOP split annotates every object of its dataset,
+# e.g. YCB-V's banana for an engine of six YCB objects), on part of another known object (IoU >= 0.1), or on
+# none of the annotated instances (background, or one of the unannotated distractors of a synthetic split).
+WRONG_KINDS = ("repeat", "poor_box", "wrong_object", "unknown_object", "part_of_another", "background")
 TOUCH_IOU = 0.1
 # Misses by visibility (BOP's visib_fract): mostly hidden objects are the hard ones.
 VISIBLE_FRACTION = 0.5
@@ -336,9 +342,10 @@ def error_breakdown(
     misses = under_threshold = mostly_visible = 0
     for record, answer in zip(records, served.answers, strict=True):
         truth = _known_truth(record, known)
+        unknown = [box for i, box in _visible_truth(record) if i.obj_id not in known]
         matched, unmatched = _match_image(truth, [d for d in answer if d.score >= threshold])
         for det in unmatched:
-            wrong[_wrong_kind(det, truth, matched)] += 1
+            wrong[_wrong_kind(det, truth, matched, unknown)] += 1
         for k, (inst, box) in enumerate(truth):
             if k in matched:
                 continue
@@ -351,7 +358,12 @@ def error_breakdown(
     return ServedErrors(threshold, wrong, misses, under_threshold, mostly_visible)
 
 
-def _wrong_kind(det: ServedDetection, truth: Sequence[tuple[Any, np.ndarray]], matched: set[int]) -> str:
+def _wrong_kind(
+    det: ServedDetection,
+    truth: Sequence[tuple[Any, np.ndarray]],
+    matched: set[int],
+    unknown: Sequence[np.ndarray],
+) -> str:
     own = [(box_iou(det.box_xyxy, b), k) for k, (inst, b) in enumerate(truth) if inst.obj_id == det.obj_id]
     if any(iou >= IOU_MATCH and k in matched for iou, k in own):
         return "repeat"
@@ -360,4 +372,6 @@ def _wrong_kind(det: ServedDetection, truth: Sequence[tuple[Any, np.ndarray]], m
     other = max((box_iou(det.box_xyxy, box) for inst, box in truth if inst.obj_id != det.obj_id), default=0.0)
     if other >= IOU_MATCH:
         return "wrong_object"
+    if any(box_iou(det.box_xyxy, box) >= IOU_MATCH for box in unknown):
+        return "unknown_object"
     return "part_of_another" if other >= TOUCH_IOU else "background"
