@@ -6,7 +6,7 @@
 #   YCB_MODELS=... scripts/render_synth_ycbv.sh [SPLIT ...]
 # which runs, per split, `tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS
 # --objects ycbv:2,4,5,12,14,15 --workers 2 --objects-per-image 3,5 --scenes SCENES --images-per-scene 100
-# --seed SEED --camera-jitter JITTER --split NAME`.
+# --seed SEED --camera-jitter JITTER --model-distractors MAX --split NAME`.
 # The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The splits made
 # with --camera-jitter 0.3 widen the focal jitter from +-20 % to +-30 % so that cameras other than YCB-V's
 # are covered.
@@ -22,7 +22,7 @@
 #   knows the objects' geometry from untextured data) with one query group: 40 % cheaper steps than four,
 #   and the checkpoint's exported group is the one that trains. The bundled model itself is this config
 #   run from the previous version's checkpoint on the four newest splits at half the rate (init.path,
-#   data.train_splits=[train_synt15,...,train_synt18], optim.lr*, epochs, optim.lr_drop_step: the commands
+#   data.train_splits=[train_synt19,...,train_synt22], optim.lr*, epochs, optim.lr_drop_step: the commands
 #   are in its model card).
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.
