@@ -1,15 +1,16 @@
 # The embedded default: the six YCB-V objects of the bundled model on textured synthetic data
 # (`tinypose synth --models`), sized for a 2-core CPU. This is the recipe of the bundled model
 # (model/weights/, see its MODEL_CARD.md). Data: the splits of configs/synth-ycbv-splits.txt (seed, focal
-# jitter, size of each), rendered with the YCB textured scans in YCB_MODELS (one folder per object, e.g.
-# 025_mug/textured.obj; or BOP's ycbv_models/models) by
+# jitter, size, distractor models and camera of each), rendered with the YCB textured scans in YCB_MODELS
+# (one folder per object, e.g. 025_mug/textured.obj; or BOP's ycbv_models/models) by
 #   YCB_MODELS=... scripts/render_synth_ycbv.sh [SPLIT ...]
 # which runs, per split, `tinypose synth --out data/synth-ycbv-tex --models $YCB_MODELS
 # --objects ycbv:2,4,5,12,14,15 --workers 2 --objects-per-image 3,5 --scenes SCENES --images-per-scene 100
-# --seed SEED --camera-jitter JITTER --model-distractors MAX --split NAME`.
+# --seed SEED [--camera CAMERA] --camera-jitter JITTER --model-distractors MAX --split NAME`.
 # The other fifteen YCB-V objects of the models folder appear as unannotated distractors. The splits made
-# with --camera-jitter 0.3 widen the focal jitter from +-20 % to +-30 % so that cameras other than YCB-V's
-# are covered.
+# with --camera-jitter 0.3 widen the focal jitter from +-20 % to +-30 %, and those with another camera
+# (f = 760 px +-25 %) reach the wider fields of view of common RGB-D cameras, so that cameras other than
+# YCB-V's are covered.
 # Splits of 3,000 images: rendering one takes a third of one training pass over it or less, so a run sees
 # each image once or twice instead of memorising fewer.
 # Choices against configs/ycbv.yaml (the paper's GPU recipe), each forced by the CPU budget:

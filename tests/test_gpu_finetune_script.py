@@ -32,7 +32,7 @@ def test_gpu_finetune_job_runs_on_the_cpu_and_brings_back_its_weights(tmp_path):
         "OMP_NUM_THREADS": "1",
         "DEVICE": "cpu",
         "WORK": str(work),
-        "SPLITS": "5:0.2:4",
+        "SPLITS": "5:0.2:4:760,760,320,240,640,480",
         "SCENES": "1",
         "IMAGES_PER_SCENE": "4",
         "VAL_IMAGES": "2",
@@ -52,7 +52,8 @@ def test_gpu_finetune_job_runs_on_the_cpu_and_brings_back_its_weights(tmp_path):
     log = (out / "job.log").read_text()
     assert (work / "site" / "tinypose_job_probe.py").read_text() == "RESULT = 42\n"
     assert "device=cpu gpus=1" in log
-    assert "render train_synt_s5 (camera jitter 0.2, up to 4 distractor models)" in log
+    camera = "camera 760,760,320,240,640,480"
+    assert f"render train_synt_s5 (camera jitter 0.2, up to 4 distractor models, {camera})" in log
     assert "(time_limit_s=4); last.pt written" in log
     assert "resumed, changed optim.lr_drop_step, time_limit_s" in log
 

@@ -25,12 +25,14 @@ def _run(*splits: str, **env: str) -> subprocess.CompletedProcess:
 
 def test_the_split_list_is_well_formed():
     rows = _rows()
-    assert all(len(row) == 5 for row in rows), rows
+    assert all(len(row) == 6 for row in rows), rows
     names = [row[0] for row in rows]
     seeds = [int(row[1]) for row in rows]
     assert len(set(names)) == len(names) and len(set(seeds)) == len(seeds)
     assert "val_synt" in names and sum(name.startswith("train_") for name in names) >= 1
     assert all(0.0 <= float(row[2]) < 1.0 and int(row[3]) >= 1 and int(row[4]) >= 0 for row in rows)
+    for row in rows:  # the camera: YCB-V's, or what `tinypose synth --camera` takes
+        assert row[5] == "ycbv" or len([float(v) for v in row[5].split(",")]) == 6, row
 
 
 def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
@@ -49,6 +51,16 @@ def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
         assert argv[argv.index("--models") + 1] == "/scans"
         assert argv[argv.index("--out") + 1] == "/tmp/data"
         assert argv[argv.index("--objects") + 1] == "ycbv:2,4,5,12,14,15"
+        assert "--camera" not in argv  # YCB-V's camera is tinypose synth's default
+
+
+def test_a_split_with_another_camera_renders_through_it():
+    row = next(row for row in _rows() if row[5] != "ycbv")
+    result = _run(row[0])
+    assert result.returncode == 0, result.stderr
+    (command,) = (line.split() for line in result.stdout.splitlines() if line.startswith("synth "))
+    assert command[command.index("--camera") + 1] == row[5]
+    assert command[command.index("--camera-jitter") + 1] == row[2]
 
 
 def test_no_split_named_renders_the_whole_list():
