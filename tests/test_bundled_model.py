@@ -106,6 +106,30 @@ def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool, threshold: flo
 
 
 @pytest.mark.slow
+def test_camera_swap_shows_the_held_out_scenes_through_the_other_camera(
+    heldout_root, ycb_textured_models, tmp_path
+):
+    from dataclasses import replace
+
+    from training.evaluation.heldout import CAMERA_SWAP_SPLITS, HELDOUT_CONFIG, OTHER_CAMERA_CONFIG
+    from training.synthesis.generate import generate
+
+    through_f900 = CAMERA_SWAP_SPLITS["test_synt_through_f900"]
+    assert through_f900.camera == OTHER_CAMERA_CONFIG.camera
+    assert replace(through_f900, camera=HELDOUT_CONFIG.camera) == HELDOUT_CONFIG  # nothing else changes
+    # Each image is drawn from its own seed, so image 0 of each scene is that of the whole split.
+    models = str(ycb_textured_models)
+    first_images = replace(through_f900, images_per_scene=1, split="swap", models_dir=models)
+    generate(first_images, tmp_path, progress=False)
+    for scene in ("000000", "000001"):
+        swapped = json.loads((tmp_path / "swap" / scene / "scene_gt.json").read_text())["0"]
+        original = json.loads((heldout_root / "test_synt" / scene / "scene_gt.json").read_text())["0"]
+        assert [gt["obj_id"] for gt in swapped] == [gt["obj_id"] for gt in original]
+        K = json.loads((tmp_path / "swap" / scene / "scene_camera.json").read_text())["0"]["cam_K"]
+        assert (K[0], K[4], K[2], K[5]) == (900.0, 900.0, 320.0, 240.0)
+
+
+@pytest.mark.slow
 def test_the_service_answers_with_the_pinned_accuracy(heldout_root, heldout_measured):
     """metrics.json is measured with training's predictor (full decode); users get the service's pipeline.
     With full decode the two must agree; the served default (libjpeg's reduced decode, pixels within half

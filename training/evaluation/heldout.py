@@ -6,6 +6,8 @@ so CI can score the shipped ONNX engine on exactly the images it was measured on
 drops: `test_synt` with the YCB-V camera (as in training), `test_synt_f900` with another camera (f = 900 px,
 principal point at the image centre, no jitter), and the sample frame of the README. Each split is a typed
 `SynthConfig`; the metrics record the settings in which it differs from `tinypose synth`'s defaults.
+`--camera-swap` renders each split's scenes through the other's camera too, to tell the camera's effect
+from the scenes'.
 
     python -m training.evaluation.heldout --onnx model/weights/tinydetr_pose_synth_ycbv.onnx \
         --models YCB_MODELS [--write model/weights/metrics.json]
@@ -58,10 +60,18 @@ SAMPLE_CONFIG = replace(
     split="sample",
     scene=replace(_COMMON.scene, min_objects=4, max_objects=4),
 )
+# The two held-out splits' scenes each seen through the other's camera (same seeds: the same objects, layout
+# and light; the camera, and so the view, changes), so that the camera's share of the gap between the
+# two splits is measured with the scenes held fixed.
+CAMERA_SWAP_SPLITS = {
+    "test_synt_through_f900": replace(HELDOUT_CONFIG, camera=OTHER_CAMERA_CONFIG.camera),
+    "test_synt_f900_through_ycbv": replace(OTHER_CAMERA_CONFIG, camera=HELDOUT_CONFIG.camera),
+}
 SPLITS: dict[str, SynthConfig] = {
     HELDOUT_SPLIT: HELDOUT_CONFIG,
     OTHER_CAMERA_SPLIT: OTHER_CAMERA_CONFIG,
     "sample": SAMPLE_CONFIG,
+    **{name: replace(config, split=name) for name, config in CAMERA_SWAP_SPLITS.items()},
 }
 # The bundled model's goal on the sample frame: every visible object within this fraction of its diameter.
 SAMPLE_ADDS_DIAMETER_FRACTION = 0.1
@@ -122,6 +132,23 @@ def sample_frame_report(onnx_path: Path, root: Path, models_dir: Path) -> list[d
             "within_goal": instance.adds_m <= SAMPLE_ADDS_DIAMETER_FRACTION * diameter_m,
         })  # fmt: skip
     return rows
+
+
+def camera_swap_report(onnx_path: Path, root: Path, models_dir: Path) -> dict[str, dict[str, float]]:
+    """Mean ADD-S AUC of each held-out split's scenes through both cameras: {split: {camera: AUC}}. The
+    difference within a row is the camera's effect alone; between rows, the scenes'."""
+    pairs = {
+        HELDOUT_SPLIT: {"ycbv": HELDOUT_SPLIT, "f900": "test_synt_through_f900"},
+        OTHER_CAMERA_SPLIT: {"ycbv": "test_synt_f900_through_ycbv", "f900": OTHER_CAMERA_SPLIT},
+    }
+    report: dict[str, dict[str, float]] = {}
+    for scenes, by_camera in pairs.items():
+        report[scenes] = {}
+        for camera_name, split in by_camera.items():
+            if not (root / split).is_dir():
+                generate_heldout(root, models_dir, split)
+            report[scenes][camera_name] = float(_evaluate_split(onnx_path, root, split)[1].auc_adds.mean)
+    return report
 
 
 def real_frame_report(
@@ -204,6 +231,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--sample", type=Path, metavar="DIR",
                         help="instead: score the README's sample frame, regenerated into DIR")  # fmt: skip
+    parser.add_argument(
+        "--camera-swap",
+        action="store_true",
+        help="instead: the mean ADD-S AUC of both held-out splits' scenes through both cameras (YCB-V's and "
+        "f = 900 px), which separates the camera's effect from the scenes'",
+    )
     args = parser.parse_args(argv)
     try:
         return _run(args)
@@ -218,6 +251,11 @@ def _run(args: argparse.Namespace) -> int:
             print(f"obj {row['obj_id']:3d}  visible {row['visib_fract']:.2f}  score {row['score'] or 0:.3f}  "
                   f"ADD-S {row['adds_m'] * 1000:7.1f} mm = {row['adds_over_diameter']:6.1%} of the diameter"
                   f"  {'ok' if row['within_goal'] else 'above the 10 % goal'}")  # fmt: skip
+        return 0
+    if args.camera_swap:
+        print(f"{'scenes of':<16}{'YCB-V camera':>14}{'f = 900 px':>12}{'camera effect':>15}")
+        for scenes, auc in camera_swap_report(args.onnx, args.data, args.models).items():
+            print(f"{scenes:<16}{auc['ycbv']:>14.2f}{auc['f900']:>12.2f}{auc['f900'] - auc['ycbv']:>+15.2f}")
         return 0
     from training.evaluation.served import load_served_engine
 
