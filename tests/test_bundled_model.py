@@ -111,12 +111,13 @@ def test_camera_swap_shows_the_held_out_scenes_through_the_other_camera(
 ):
     from dataclasses import replace
 
-    from training.evaluation.heldout import CAMERA_SWAP_SPLITS, HELDOUT_CONFIG, OTHER_CAMERA_CONFIG
+    from training.evaluation.heldout import CAMERA_SWAP, HELDOUT_CONFIG, OTHER_CAMERA_CONFIG, SPLITS
     from training.synthesis.generate import generate
 
-    through_f900 = CAMERA_SWAP_SPLITS["test_synt_through_f900"]
+    through_f900 = SPLITS[CAMERA_SWAP["test_synt"]["f900"]]
     assert through_f900.camera == OTHER_CAMERA_CONFIG.camera
-    assert replace(through_f900, camera=HELDOUT_CONFIG.camera) == HELDOUT_CONFIG  # nothing else changes
+    # nothing else changes
+    assert replace(through_f900, camera=HELDOUT_CONFIG.camera, split="test_synt") == HELDOUT_CONFIG
     # Each image is drawn from its own seed, so image 0 of each scene is that of the whole split.
     models = str(ycb_textured_models)
     first_images = replace(through_f900, images_per_scene=1, split="swap", models_dir=models)
