@@ -104,7 +104,7 @@ for spec in $SPLITS; do
     if [ -n "$distractors" ]; then
         extra+=(--model-distractors "$distractors") about+=", up to $distractors distractor models"
     fi
-    if [ -n "$camera" ] && [ "$camera" != ycbv ]; then
+    if [ -n "$camera" ]; then
         extra+=(--camera "$camera") about+=", camera $camera"
     fi
     stamp "render train_synt_s$seed (camera jitter $jitter$about)"

@@ -33,11 +33,9 @@ grep -v '^#' "$LIST" | while read -r split seed jitter scenes distractors camera
     if [ "${#wanted[@]}" -gt 0 ] && ! printf '%s\n' "${wanted[@]}" | grep -qx "$split"; then
         continue
     fi
-    camera_flag=()  # ycbv: tinypose synth's own default camera
-    [ "$camera" = ycbv ] || camera_flag=(--camera "$camera")
     echo "render_synth_ycbv: $split (seed $seed, camera $camera, focal jitter $jitter, $scenes scenes," \
         "up to $distractors distractor models)"
     $TINYPOSE synth --out "$DATA" --models "$YCB_MODELS" --objects ycbv:2,4,5,12,14,15 --workers "$WORKERS" \
         --objects-per-image 3,5 --scenes "$scenes" --images-per-scene 100 --seed "$seed" \
-        "${camera_flag[@]}" --camera-jitter "$jitter" --model-distractors "$distractors" --split "$split" </dev/null
+        --camera "$camera" --camera-jitter "$jitter" --model-distractors "$distractors" --split "$split" </dev/null
 done

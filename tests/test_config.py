@@ -131,7 +131,7 @@ def test_checkpoint_and_onnx_configs_read_back_exactly():
 
 
 def test_synthesis_settings_are_frozen_checked_and_read_back():
-    from training.synthesis.config import CameraConfig, SceneConfig, SynthConfig, preset
+    from training.synthesis.config import YCBV_CAMERA, CameraConfig, SceneConfig, SynthConfig, preset
 
     config = preset("ci")
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -147,6 +147,10 @@ def test_synthesis_settings_are_frozen_checked_and_read_back():
         dataclasses.replace(config.camera, focal_jitter=1.0)
     with pytest.raises(ConfigError, match="--camera '1,1,0,0,4,4': camera focal lengths"):
         CameraConfig.parse("1,1,0,0,4,4")
+    # a list of cameras names YCB-V's own like any other
+    ycbv = CameraConfig.parse("ycbv")
+    assert (ycbv.fx, ycbv.fy, ycbv.cx, ycbv.cy, ycbv.width, ycbv.height) == YCBV_CAMERA
+    assert CameraConfig.parse("760,760,320,240,640,480").fx == 760.0
     with pytest.raises(ConfigError, match="--workers must be >= 1"):
         dataclasses.replace(config, workers=0)
     with pytest.raises(ConfigError, match="post: post.jpeg_quality_range"):

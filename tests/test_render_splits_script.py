@@ -31,8 +31,10 @@ def test_the_split_list_is_well_formed():
     assert len(set(names)) == len(names) and len(set(seeds)) == len(seeds)
     assert "val_synt" in names and sum(name.startswith("train_") for name in names) >= 1
     assert all(0.0 <= float(row[2]) < 1.0 and int(row[3]) >= 1 and int(row[4]) >= 0 for row in rows)
-    for row in rows:  # the camera: YCB-V's, or what `tinypose synth --camera` takes
-        assert row[5] == "ycbv" or len([float(v) for v in row[5].split(",")]) == 6, row
+    from training.synthesis.config import CameraConfig
+
+    for row in rows:  # the camera: `ycbv` or fx,fy,cx,cy,width,height, as `tinypose synth --camera` takes it
+        CameraConfig.parse(row[5])
 
 
 def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
@@ -51,7 +53,7 @@ def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
         assert argv[argv.index("--models") + 1] == "/scans"
         assert argv[argv.index("--out") + 1] == "/tmp/data"
         assert argv[argv.index("--objects") + 1] == "ycbv:2,4,5,12,14,15"
-        assert "--camera" not in argv  # YCB-V's camera is tinypose synth's default
+        assert argv[argv.index("--camera") + 1] == "ycbv"  # named like any other camera
 
 
 def test_a_split_with_another_camera_renders_through_it():

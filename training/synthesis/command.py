@@ -50,7 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--workers", type=int, default=None, help="worker processes (each has its own GL context)")
     p.add_argument(
-        "--camera", default=None, help="fx,fy,cx,cy,width,height (default: YCB-V's camera, 640x480)"
+        "--camera",
+        default=None,
+        help="fx,fy,cx,cy,width,height, or ycbv (the default: YCB-V's camera, 640x480)",
     )
     p.add_argument(
         "--camera-jitter",

@@ -56,10 +56,13 @@ class CameraConfig:
 
     @classmethod
     def parse(cls, text: str) -> CameraConfig:
-        """`fx,fy,cx,cy,width,height` as given to --camera."""
+        """`fx,fy,cx,cy,width,height` as given to --camera, or `ycbv` for YCB-V's own camera (the
+        default), so that a list of cameras can name it like any other."""
+        if text.strip().lower() == "ycbv":
+            return cls()
         parts = text.split(",")
         if len(parts) != 6:
-            raise ConfigError(f"--camera wants fx,fy,cx,cy,width,height; got {text!r}")
+            raise ConfigError(f"--camera wants fx,fy,cx,cy,width,height or ycbv; got {text!r}")
         try:
             fx, fy, cx, cy = (float(p) for p in parts[:4])
             width, height = int(parts[4]), int(parts[5])
