@@ -76,35 +76,6 @@ def test_another_camera_costs_no_more_than_pinned(heldout_measured):
     assert gap <= pinned_gap + OTHER_CAMERA_SLACK, (gap, pinned_gap)
 
 
-def _service_pipeline_metrics(root: Path, fast_jpeg_decode: bool, threshold: float) -> tuple[float, float]:
-    """(mean ADD-S AUC, detection recall) of the held-out split posted through the service's own pipeline:
-    the JPEG files' bytes, header checks, decode, letterbox, engine, detections in original pixels."""
-    import numpy as np
-
-    from service.engine import load_engine
-    from service.pipeline import LocalPredictor, PredictOptions
-    from training.evaluation.data import load_evaluation_data
-    from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
-    from training.evaluation.heldout import HELDOUT_SPLIT
-    from training.evaluation.results_csv import Prediction
-
-    data = load_evaluation_data(root, HELDOUT_SPLIT)
-    local = LocalPredictor(
-        load_engine(ONNX, ["CPUExecutionProvider"], spin=False), fast_jpeg_decode=fast_jpeg_decode
-    )
-    every_pair = PredictOptions(score_threshold=0.0, all_labels=True)  # what the evaluation scores
-    predictions = []
-    for record in data.records:
-        response = local.predict(record.rgb_path.read_bytes(), record.K, every_pair)
-        predictions += [
-            Prediction(record.scene_id, record.im_id, d.obj_id, d.score, np.asarray(d.rotation),
-                       np.asarray(d.translation_m))
-            for d in response.detections
-        ]  # fmt: skip
-    result = evaluate_predictions(data.records, data.models, predictions, EvaluationConfig(bop=False))
-    return result.auc_adds.mean, result.detection_recall(threshold)
-
-
 @pytest.mark.slow
 def test_camera_swap_shows_the_held_out_scenes_through_the_other_camera(
     heldout_root, ycb_textured_models, tmp_path
@@ -132,22 +103,24 @@ def test_camera_swap_shows_the_held_out_scenes_through_the_other_camera(
 
 @pytest.mark.slow
 def test_the_service_answers_with_the_pinned_accuracy(heldout_root, heldout_measured):
-    """metrics.json is measured with training's predictor (full decode); users get the service's pipeline.
-    With full decode the two must agree; the served default (libjpeg's reduced decode, pixels within half
-    a grey level) must keep the pinned accuracy too."""
-    measured = heldout_measured["test_synt"]
-    threshold = measured["detection_score_threshold"]
-    full_auc, full_recall = _service_pipeline_metrics(
-        heldout_root, fast_jpeg_decode=False, threshold=threshold
-    )
-    assert full_auc == pytest.approx(measured["auc_adds_mean"], abs=0.05)
-    assert full_recall == pytest.approx(measured["detection_recall"], abs=0.05)
-    pin = pinned("test_synt")
-    fast_auc, fast_recall = _service_pipeline_metrics(
-        heldout_root, fast_jpeg_decode=True, threshold=threshold
-    )
-    assert fast_auc >= pin["auc_adds_mean"] - ALLOWED_DROP, (fast_auc, pin["auc_adds_mean"])
-    assert fast_recall >= pin["detection_recall"] - ALLOWED_DROP, (fast_recall, pin["detection_recall"])
+    """metrics.json's AUC and recall are measured with training's predictor (full decode); users get the
+    service's pipeline. With full decode the two must agree; the served default (libjpeg's reduced decode,
+    pixels within half a grey level) keeps the accuracy pinned for it."""
+    from service.pipeline import LocalPredictor
+    from training.evaluation.data import load_evaluation_data
+    from training.evaluation.heldout import HELDOUT_SPLIT, service_pipeline_accuracy
+    from training.evaluation.served import load_served_engine
+
+    measured = heldout_measured[HELDOUT_SPLIT]
+    full_decode = LocalPredictor(load_served_engine(ONNX).engine, fast_jpeg_decode=False)
+    data = load_evaluation_data(heldout_root, HELDOUT_SPLIT)
+    full = service_pipeline_accuracy(full_decode, data, measured["detection_score_threshold"])
+    assert full["auc_adds_mean"] == pytest.approx(measured["auc_adds_mean"], abs=0.05)
+    assert full["detection_recall"] == pytest.approx(measured["detection_recall"], abs=0.05)
+    fast, pin = measured["service_pipeline"], pinned(HELDOUT_SPLIT)["service_pipeline"]
+    assert fast["fast_jpeg_decode"] and pin["fast_jpeg_decode"]
+    assert fast["auc_adds_mean"] >= pin["auc_adds_mean"] - ALLOWED_DROP, (fast, pin)
+    assert fast["detection_recall"] >= pin["detection_recall"] - ALLOWED_DROP, (fast, pin)
 
 
 @pytest.mark.slow

@@ -192,13 +192,42 @@ def real_frame_report(
     return {"split": str(real_root.name), "served_answer": served.to_dict(), "objects": rows}
 
 
+def service_pipeline_accuracy(local: LocalPredictor, data: Any, threshold: float) -> dict[str, Any]:
+    """Mean ADD-S AUC and detection recall at `threshold` of a split's image files posted through the
+    service's own pipeline as `local` is set up (its JPEG decode above all: libjpeg's reduced decode by
+    default), every (query, class) pair scored as the AUC protocol wants. The pinned AUC and recall come
+    from training's predictor (full decode); this is what a client of the service gets."""
+    import numpy as np
+
+    from service.pipeline import PredictOptions
+    from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
+    from training.evaluation.results_csv import Prediction
+
+    every_pair = PredictOptions(score_threshold=0.0, all_labels=True)
+    predictions = []
+    for record in data.records:
+        response = local.predict(record.rgb_path.read_bytes(), record.K, every_pair)
+        predictions += [
+            Prediction(record.scene_id, record.im_id, d.obj_id, d.score, np.asarray(d.rotation),
+                       np.asarray(d.translation_m))
+            for d in response.detections
+        ]  # fmt: skip
+    result = evaluate_predictions(data.records, data.models, predictions, EvaluationConfig(bop=False))
+    return {
+        "fast_jpeg_decode": local.fast_jpeg_decode,
+        "auc_adds_mean": result.auc_adds.mean,
+        "detection_recall": result.detection_recall(threshold),
+    }
+
+
 def evaluate_engine(
     onnx_path: Path, root: Path, split: str = HELDOUT_SPLIT, local: LocalPredictor | None = None
 ) -> dict[str, Any]:
-    """ADD-S / ADD(-S) AUC (mean over objects, per object), detection recall at the served threshold, and
-    precision and recall of the service's default answer (with and without its duplicate suppression), of
-    an engine on one held-out split. The answer is served once, without the suppression, and suppressed
-    afterwards by the service's own rule; `local`: the engine already opened for the service's pipeline."""
+    """ADD-S / ADD(-S) AUC (mean over objects, per object), detection recall at the served threshold, the
+    same two through the service's default pipeline, and precision and recall of the service's default
+    answer (with and without its duplicate suppression), of an engine on one held-out split. The answer is
+    served once, without the suppression, and suppressed afterwards by the service's own rule; `local`: the
+    engine already opened for the service's pipeline."""
     from training.evaluation import served as serving
 
     data, result = _evaluate_split(onnx_path, root, split)
@@ -217,6 +246,7 @@ def evaluate_engine(
         "auc_add_s_per_object": {str(k): v for k, v in sorted(result.auc_add_s.per_object.items())},
         "detection_recall": result.detection_recall(threshold),
         "detection_score_threshold": threshold,
+        "service_pipeline": service_pipeline_accuracy(local, data, threshold),
         "served_answer": served.to_dict(),
         "served_answer_without_duplicate_suppression": with_duplicates.to_dict(),
     }
