@@ -184,6 +184,38 @@ def inference_checkpoint(checkpoint: Checkpoint, half: bool = True) -> dict:
     }
 
 
+def average_checkpoints(first: Checkpoint, second: Checkpoint, fraction: float = 0.5) -> Checkpoint:
+    """The weights `(1 - fraction) * first + fraction * second` of two checkpoints of one network.
+
+    Averaging a fine-tuned checkpoint with the one it started from (weight-space ensembling, as in
+    WiSE-FT) keeps much of what the start knew while taking most of what fine-tuning learnt, and often
+    beats both on data unlike the fine-tuning set. Both must share the config and every key and shape;
+    float tensors are mixed in float32, other tensors (batch-norm counters) are the second's. The metadata
+    (object ids, boxes, step) is the second's: pass the start first and the fine-tuned one second.
+    """
+    if not 0.0 <= fraction <= 1.0:
+        raise ConfigError(f"the averaging fraction must lie in [0, 1], got {fraction:g}")
+    if first.config.to_dict() != second.config.to_dict():
+        raise CheckpointError("<checkpoint>", "cannot average checkpoints of different model configs")
+    missing, unexpected = _compare_keys(first.state_dict, second.state_dict)
+    if missing or unexpected:
+        raise CheckpointError(
+            "<checkpoint>", f"cannot average: keys differ ({(missing + unexpected)[0]} and more)"
+        )
+    state = {}
+    for key, a in first.state_dict.items():
+        b = second.state_dict[key]
+        if a.shape != b.shape:
+            raise CheckpointError(
+                "<checkpoint>", f"cannot average: {key} has shapes {tuple(a.shape)} and {tuple(b.shape)}"
+            )
+        if a.is_floating_point():
+            state[key] = ((1.0 - fraction) * a.float() + fraction * b.float()).to(b.dtype)
+        else:  # batch-norm counters: the newer count
+            state[key] = b.clone()
+    return Checkpoint(state_dict=state, config=second.config, metadata=dict(second.metadata))
+
+
 def load_for_fine_tuning(model: torch.nn.Module, checkpoint: Checkpoint, source: object) -> str:
     """Load into `model` every tensor of `checkpoint` that means the same in `model.config`; returns a
     one-line report naming `source`.

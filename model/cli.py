@@ -1,4 +1,4 @@
-"""Sub-commands of the model room: export, set-threshold, info, import-lwdetr.
+"""Sub-commands of the model room: export, set-threshold, average, info, import-lwdetr.
 
 Arguments are declared with argparse only; torch and onnx are imported inside `run`, so building the
 `tinypose` parser stays cheap.
@@ -16,6 +16,7 @@ from model.errors import ConfigError
 def register(subparsers: argparse._SubParsersAction) -> None:
     _register_export(subparsers)
     _register_set_threshold(subparsers)
+    _register_average(subparsers)
     _register_info(subparsers)
     _register_import(subparsers)
 
@@ -101,6 +102,28 @@ def _register_set_threshold(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("engine", type=Path, metavar="ENGINE", help="an engine written by tinypose export")
     parser.add_argument("threshold", type=float, metavar="X", help="the default score threshold in [0, 1]")
     parser.set_defaults(run=run_set_threshold)
+
+
+def _register_average(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "average",
+        help="average the weights of a fine-tuned checkpoint with those it started from (an inference "
+        "checkpoint out)",
+    )
+    parser.add_argument(
+        "start", type=Path, metavar="START", help="the checkpoint the fine-tuning started from"
+    )
+    parser.add_argument(
+        "tuned", type=Path, metavar="TUNED", help="the fine-tuned checkpoint (its metadata is kept)"
+    )
+    parser.add_argument("--output", type=Path, required=True, help="the averaged inference checkpoint")
+    parser.add_argument(
+        "--fraction", type=float, default=0.5, help="share of TUNED in the average, in [0, 1] (default 0.5)"
+    )
+    parser.add_argument(
+        "--ema", action="store_true", help="take TUNED's EMA weights (a training run's last.pt)"
+    )
+    parser.set_defaults(run=run_average)
 
 
 def _register_info(subparsers: argparse._SubParsersAction) -> None:
@@ -241,6 +264,20 @@ def run_set_threshold(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.engine}: engine file not found")
     set_score_threshold(args.engine, args.threshold)
     print(f"{args.engine}: default score threshold {args.threshold:g}")
+    return 0
+
+
+def run_average(args: argparse.Namespace) -> int:
+    from model.checkpoint import average_checkpoints, read_checkpoint
+
+    start, tuned = read_checkpoint(args.start), read_checkpoint(args.tuned, ema=args.ema)
+    averaged = average_checkpoints(start, tuned, args.fraction)
+    averaged.metadata["averaged"] = {
+        "start": args.start.name,
+        "tuned": args.tuned.name,
+        "fraction": args.fraction,
+    }
+    _save_inference_checkpoint(averaged, args.output)
     return 0
 
 

@@ -12,7 +12,7 @@ import torch
 from model import cli
 from model.checkpoint import load_model, read_checkpoint, save_checkpoint
 from model.config import tiny
-from model.errors import CheckpointError
+from model.errors import CheckpointError, ConfigError
 from model.lwdetr_import import CLASS_HEAD_KEY, import_checkpoint
 from model.tinydetr_pose import build_model
 
@@ -192,3 +192,34 @@ def test_inference_checkpoint_keeps_group_zero_in_float16_and_predicts_the_same(
     for name, value in rounded.state_dict().items():
         if value.is_floating_point():
             torch.testing.assert_close(value, exact.state_dict()[name], rtol=1e-3, atol=1e-4)
+
+
+def test_average_mixes_two_checkpoints_and_keeps_the_tuned_metadata(tmp_path, capsys):
+    torch.manual_seed(0)
+    config = tiny(group_detr=1)
+    start, tuned = build_model(config).eval(), build_model(config).eval()
+    save_checkpoint(tmp_path / "start.pt", start, config, {"step": 0})
+    save_checkpoint(tmp_path / "tuned.pt", tuned, config, {"step": 7, "obj_ids": list(range(1, 22))})
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers())
+    paths = [str(tmp_path / name) for name in ("start.pt", "tuned.pt", "avg.pt")]
+    args = parser.parse_args(["average", paths[0], paths[1], "--output", paths[2], "--fraction", "0.25"])
+    assert args.run(args) == 0
+    averaged, checkpoint = load_model(tmp_path / "avg.pt")
+    assert checkpoint.metadata["step"] == 7 and checkpoint.metadata["obj_ids"][0] == 1
+    assert checkpoint.metadata["averaged"]["fraction"] == 0.25
+    key = "class_embed.weight"
+    expected = 0.75 * start.state_dict()[key] + 0.25 * tuned.state_dict()[key]
+    torch.testing.assert_close(averaged.state_dict()[key], expected, rtol=1e-3, atol=1e-3)  # float16 storage
+
+
+def test_average_refuses_checkpoints_of_different_networks(tmp_path):
+    from model.checkpoint import average_checkpoints
+
+    save_checkpoint(tmp_path / "a.pt", build_model(tiny(group_detr=1)), tiny(group_detr=1))
+    save_checkpoint(tmp_path / "b.pt", build_model(tiny(group_detr=2)), tiny(group_detr=2))
+    a, b = read_checkpoint(tmp_path / "a.pt"), read_checkpoint(tmp_path / "b.pt")
+    with pytest.raises(CheckpointError, match="different model configs"):
+        average_checkpoints(a, b)
+    with pytest.raises(ConfigError, match="fraction"):
+        average_checkpoints(a, a, fraction=1.5)
