@@ -198,9 +198,9 @@ def average_checkpoints(first: Checkpoint, second: Checkpoint, fraction: float =
     if first.config.to_dict() != second.config.to_dict():
         raise CheckpointError("<checkpoint>", "cannot average checkpoints of different model configs")
     missing, unexpected = _compare_keys(first.state_dict, second.state_dict)
-    if missing or unexpected:
+    if differing := missing + unexpected:
         raise CheckpointError(
-            "<checkpoint>", f"cannot average: keys differ ({(missing + unexpected)[0]} and more)"
+            "<checkpoint>", f"cannot average: {len(differing)} keys differ, first {differing[0]}"
         )
     state = {}
     for key, a in first.state_dict.items():

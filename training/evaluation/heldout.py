@@ -197,21 +197,16 @@ def service_pipeline_accuracy(local: LocalPredictor, data: Any, threshold: float
     service's own pipeline as `local` is set up (its JPEG decode above all: libjpeg's reduced decode by
     default), every (query, class) pair scored as the AUC protocol wants. The pinned AUC and recall come
     from training's predictor (full decode); this is what a client of the service gets."""
-    import numpy as np
-
-    from service.pipeline import PredictOptions
     from training.evaluation.evaluate import EvaluationConfig, evaluate_predictions
     from training.evaluation.results_csv import Prediction
+    from training.evaluation.served import serve_records
 
-    every_pair = PredictOptions(score_threshold=0.0, all_labels=True)
-    predictions = []
-    for record in data.records:
-        response = local.predict(record.rgb_path.read_bytes(), record.K, every_pair)
-        predictions += [
-            Prediction(record.scene_id, record.im_id, d.obj_id, d.score, np.asarray(d.rotation),
-                       np.asarray(d.translation_m))
-            for d in response.detections
-        ]  # fmt: skip
+    every_pair = serve_records(local, data.records, all_labels=True)  # at threshold 0, as the AUC wants
+    predictions = [
+        Prediction(record.scene_id, record.im_id, d.obj_id, d.score, d.R, d.t_m)
+        for record, answer in zip(data.records, every_pair.answers, strict=True)
+        for d in answer
+    ]
     result = evaluate_predictions(data.records, data.models, predictions, EvaluationConfig(bop=False))
     return {
         "fast_jpeg_decode": local.fast_jpeg_decode,
