@@ -125,6 +125,11 @@ def test_the_threshold_to_serve() -> None:
     assert choose_threshold(sweep).threshold == 0.3  # the best F1: 0.88 at 0.3, against 0.74 at 0.1
     assert choose_threshold(sweep[:1] + sweep[2:]).threshold == 0.5  # 0.741 at 0.5 against 0.735 at 0.1
     assert choose_threshold(sweep, min_precision=0.95).threshold == 0.5  # highest recall at precision >= 0.95
+    # A near-tie (F1 0.8255 at 0.25, 0.8249 at 0.3) goes to the higher threshold, unless no tie is allowed.
+    ties = [ThresholdPoint(0.25, 0.798, 0.855), ThresholdPoint(0.3, 0.847, 0.804),
+            ThresholdPoint(0.4, 0.9, 0.72)]  # fmt: skip
+    assert choose_threshold(ties).threshold == 0.3
+    assert choose_threshold(ties, f1_tie=0.0).threshold == 0.25
     # None qualifies (the empty answer at 0.9 does not count): the best F1 again.
     assert choose_threshold(sweep, min_precision=0.99).threshold == 0.3
     served = ServedAnswers([[_detection(1, 0.9, (10, 10, 50, 50))], []], (1, 2), 0.5)

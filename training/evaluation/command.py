@@ -70,7 +70,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--calibrate",
         action="store_true",
         help="with --served: precision and recall of the served answer at thresholds 0.05-0.95 and the "
-        "threshold to serve (the best F1, or see --min-precision); run it on a validation split",
+        "threshold to serve (the best F1, the highest threshold on near-ties within 0.005, or see "
+        "--min-precision); run it on a validation split",
     )
     parser.add_argument(
         "--min-precision",

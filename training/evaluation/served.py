@@ -280,18 +280,29 @@ def threshold_sweep(
     return out
 
 
-def choose_threshold(sweep: Sequence[ThresholdPoint], min_precision: float | None = None) -> ThresholdPoint:
+# F1 differences this small are noise on a validation split of a few hundred instances (one detection
+# more or less moves F1 by about 0.002); among such near-ties the threshold to serve is the highest, the
+# answer with fewer wrong detections.
+F1_TIE = 0.005
+
+
+def _f1(point: ThresholdPoint) -> float:
+    return 2 * point.precision * point.recall / max(point.precision + point.recall, 1e-9)
+
+
+def choose_threshold(
+    sweep: Sequence[ThresholdPoint], min_precision: float | None = None, f1_tie: float = F1_TIE
+) -> ThresholdPoint:
     """The threshold to serve by default: the best F1 (a person wants the objects that are there and few
-    others), or with `min_precision` the highest recall among the thresholds that reach it (the lowest such
-    threshold on ties; an empty answer does not count), falling back to the best F1. Calibrate on a
-    validation split, not on the test."""
+    others), the highest threshold among those within `f1_tie` of it; or with `min_precision` the highest
+    recall among the thresholds that reach it (the lowest such threshold on ties; an empty answer does not
+    count), falling back to the best F1. Calibrate on a validation split, not on the test."""
     if min_precision is not None:
         good = [p for p in sweep if p.precision >= min_precision and p.recall > 0]
         if good:
             return max(good, key=lambda p: (p.recall, -p.threshold))
-    return max(
-        sweep, key=lambda p: (2 * p.precision * p.recall / max(p.precision + p.recall, 1e-9), -p.threshold)
-    )
+    best = max(_f1(p) for p in sweep)
+    return max((p for p in sweep if _f1(p) >= best - f1_tie), key=lambda p: p.threshold)
 
 
 # What a wrong detection is, first match wins: it repeats an instance of its object that a higher-scoring
