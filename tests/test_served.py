@@ -130,6 +130,8 @@ def test_the_threshold_to_serve() -> None:
             ThresholdPoint(0.4, 0.9, 0.72)]  # fmt: skip
     assert choose_threshold(ties).threshold == 0.3
     assert choose_threshold(ties, f1_tie=0.0).threshold == 0.25
+    weak = [ThresholdPoint(0.1, 0.002, 0.5), ThresholdPoint(0.9, 1.0, 0.0)]  # F1 0.004 and 0: not empty
+    assert choose_threshold(weak).threshold == 0.1
     # None qualifies (the empty answer at 0.9 does not count): the best F1 again.
     assert choose_threshold(sweep, min_precision=0.99).threshold == 0.3
     served = ServedAnswers([[_detection(1, 0.9, (10, 10, 50, 50))], []], (1, 2), 0.5)

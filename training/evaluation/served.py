@@ -301,8 +301,9 @@ def choose_threshold(
         good = [p for p in sweep if p.precision >= min_precision and p.recall > 0]
         if good:
             return max(good, key=lambda p: (p.recall, -p.threshold))
-    best = max(_f1(p) for p in sweep)
-    return max((p for p in sweep if _f1(p) >= best - f1_tie), key=lambda p: p.threshold)
+    best = max(sweep, key=lambda p: (_f1(p), -p.threshold))
+    near = [p for p in sweep if _f1(p) >= _f1(best) - f1_tie and p.recall > 0]  # never the empty answer
+    return max(near, key=lambda p: p.threshold, default=best)
 
 
 # What a wrong detection is, first match wins: it repeats an instance of its object that a higher-scoring
