@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +86,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also the ADD-S AUC with true depth, centre, translation or rotation swapped in: which head "
         "limits the accuracy",
     )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="PATH",
+        help="another engine (.onnx), checkpoint (.pt) or BOP result CSV (.csv) scored on the same split: "
+        "the difference in mean ADD-S AUC with a 95 %% interval from a paired bootstrap over images",
+    )
     parser.set_defaults(run=run)
 
 
@@ -119,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.served and args.onnx is None:
         raise ConfigError("--served scores the service's answer of an engine: give --onnx")
+    if args.baseline is not None:
+        check_baseline(args.baseline)
     from training.synthesis.model_folders import bop_models_folder
 
     with bop_models_folder(args.models) as models_dir:
@@ -171,6 +181,18 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
         budget = error_budget(data.records, data.models, result, config)
         print(format_error_budget(budget))
         summary["error_budget"] = error_budget_json(budget)
+    if args.baseline:
+        from training.evaluation.compare import paired_bootstrap
+
+        baseline = evaluate_predictions(
+            data.records, data.models, baseline_predictions(args, data), replace(config, bop=False),
+            targets=data.targets,
+        )  # fmt: skip
+        comparison = paired_bootstrap(
+            result.instances, baseline.instances, max_distance_m=config.max_distance_m
+        )
+        print(comparison.format())
+        summary["baseline"] = {"path": str(args.baseline), **comparison.to_dict()}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=2) + "\n")
@@ -195,6 +217,33 @@ def produce_predictions(args: argparse.Namespace, data: Any) -> list:
         predictor = predictors.TorchPredictor(
             args.weights, data.obj_ids, args.min_score, args.device, ema=args.ema
         )
+    return predictors.predict_records(predictor, data.records, progress=_progress)
+
+
+def check_baseline(path: Path) -> str:
+    """The suffix of a usable `--baseline` file; a one-line error for a missing file or an unknown kind."""
+    from model.errors import ConfigError
+
+    if not path.is_file():
+        raise ConfigError(f"--baseline: no such file: {path}")
+    suffix = path.suffix.lower()
+    if suffix not in (".onnx", ".pt", ".csv"):
+        raise ConfigError(f"--baseline: expected a .onnx, .pt or .csv file, got {path.name}")
+    return suffix
+
+
+def baseline_predictions(args: argparse.Namespace, data: Any) -> list:
+    """The predictions of `--baseline`, read or run like the evaluated method's (by the file's suffix)."""
+    from training.evaluation import predictors
+
+    path: Path = args.baseline
+    suffix = check_baseline(path)
+    if suffix == ".csv":
+        return predictors.csv_predictions(path, data.records)
+    if suffix == ".onnx":
+        predictor = predictors.OnnxPredictor(path, data.obj_ids, args.min_score)
+    else:
+        predictor = predictors.TorchPredictor(path, data.obj_ids, args.min_score, args.device)
     return predictors.predict_records(predictor, data.records, progress=_progress)
 
 
