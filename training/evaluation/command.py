@@ -184,10 +184,10 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
     if args.baseline:
         from training.evaluation.compare import paired_bootstrap
 
+        baseline_predictions = predictions_from(args.baseline, check_baseline(args.baseline), args, data)
         baseline = evaluate_predictions(
-            data.records, data.models, baseline_predictions(args, data), replace(config, bop=False),
-            targets=data.targets,
-        )  # fmt: skip
+            data.records, data.models, baseline_predictions, replace(config, bop=False), targets=data.targets
+        )
         comparison = paired_bootstrap(
             result.instances, baseline.instances, max_distance_m=config.max_distance_m
         )
@@ -207,16 +207,23 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
 
 
 def produce_predictions(args: argparse.Namespace, data: Any) -> list:
+    if args.results is not None:
+        return predictions_from(args.results, ".csv", args, data)
+    if args.onnx is not None:
+        return predictions_from(args.onnx, ".onnx", args, data)
+    return predictions_from(args.weights, ".pt", args, data, ema=args.ema)
+
+
+def predictions_from(path: Path, kind: str, args: argparse.Namespace, data: Any, ema: bool = False) -> list:
+    """Predictions of a BOP result CSV (`.csv`, read), an engine (`.onnx`) or a checkpoint (`.pt`, run)."""
     from training.evaluation import predictors
 
-    if args.results is not None:
-        return predictors.csv_predictions(args.results, data.records)
-    if args.onnx is not None:
-        predictor = predictors.OnnxPredictor(args.onnx, data.obj_ids, args.min_score)
+    if kind == ".csv":
+        return predictors.csv_predictions(path, data.records)
+    if kind == ".onnx":
+        predictor = predictors.OnnxPredictor(path, data.obj_ids, args.min_score)
     else:
-        predictor = predictors.TorchPredictor(
-            args.weights, data.obj_ids, args.min_score, args.device, ema=args.ema
-        )
+        predictor = predictors.TorchPredictor(path, data.obj_ids, args.min_score, args.device, ema=ema)
     return predictors.predict_records(predictor, data.records, progress=_progress)
 
 
@@ -230,21 +237,6 @@ def check_baseline(path: Path) -> str:
     if suffix not in (".onnx", ".pt", ".csv"):
         raise ConfigError(f"--baseline: expected a .onnx, .pt or .csv file, got {path.name}")
     return suffix
-
-
-def baseline_predictions(args: argparse.Namespace, data: Any) -> list:
-    """The predictions of `--baseline`, read or run like the evaluated method's (by the file's suffix)."""
-    from training.evaluation import predictors
-
-    path: Path = args.baseline
-    suffix = check_baseline(path)
-    if suffix == ".csv":
-        return predictors.csv_predictions(path, data.records)
-    if suffix == ".onnx":
-        predictor = predictors.OnnxPredictor(path, data.obj_ids, args.min_score)
-    else:
-        predictor = predictors.TorchPredictor(path, data.obj_ids, args.min_score, args.device)
-    return predictors.predict_records(predictor, data.records, progress=_progress)
 
 
 def _progress(items):

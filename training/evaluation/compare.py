@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from model.errors import ConfigError
-from training.metrics.auc import MAX_DISTANCE_M, vocap_auc
+from training.evaluation.evaluate import per_object_auc
+from training.metrics.auc import MAX_DISTANCE_M
 
 DEFAULT_RESAMPLES = 2000
 
@@ -65,8 +66,8 @@ def _instance_key(instance: Any) -> tuple[int, int, int]:
 
 def _mean_auc(distances_by_object: dict[int, list[float]], cap: float) -> float:
     """The evaluator's summary: the mean over the objects present of each object's VOCap AUC."""
-    aucs = [vocap_auc(d, cap, undefined=0.0) for d in distances_by_object.values() if d]
-    return 100.0 * float(np.mean(aucs)) if aucs else 0.0
+    aucs = list(per_object_auc(distances_by_object, cap).values())
+    return float(np.mean(aucs)) if aucs else 0.0
 
 
 def paired_bootstrap(
