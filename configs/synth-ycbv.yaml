@@ -23,9 +23,9 @@
 #   knows the objects' geometry from untextured data) with one query group: 40 % cheaper steps than four,
 #   and the checkpoint's exported group is the one that trains. The bundled model itself is this config
 #   run from the previous version's checkpoint on eight new splits, half of them through the wider camera,
-#   at half the rate (init.path, data.train_splits=[train_synt40,...,train_synt47], optim.lr*, epochs,
-#   optim.lr_drop_step), its end averaged with its start (`tinypose average`): the commands are in its
-#   model card.
+#   at a quarter of the rate (init.path, data.train_splits=[train_synt48,...,train_synt55], optim.lr*,
+#   epochs, optim.lr_drop_step, seed), its end averaged with its start (`tinypose average`): the commands
+#   are in its model card.
 # * A constant rate (LW-DETR's own schedule) and a drop to a tenth at optim.lr_drop_step, which lets the
 #   run be stopped, resumed (`--resume`) and lengthened at any point.
 name: synth-ycbv
