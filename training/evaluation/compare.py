@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from model.errors import ConfigError
-from training.evaluation.evaluate import per_object_auc
+from training.evaluation.evaluate import mean_over_objects, per_object_auc
 from training.metrics.auc import MAX_DISTANCE_M
 
 DEFAULT_RESAMPLES = 2000
@@ -64,12 +64,6 @@ def _instance_key(instance: Any) -> tuple[int, int, int]:
     return (int(instance.scene_id), int(instance.im_id), int(instance.gt_id))
 
 
-def _mean_auc(distances_by_object: dict[int, list[float]], cap: float) -> float:
-    """The evaluator's summary: the mean over the objects present of each object's VOCap AUC."""
-    aucs = list(per_object_auc(distances_by_object, cap).values())
-    return float(np.mean(aucs)) if aucs else 0.0
-
-
 def paired_bootstrap(
     instances: Sequence[Any],
     baseline_instances: Sequence[Any],
@@ -107,7 +101,10 @@ def paired_bootstrap(
             for obj_id, ours_m, theirs_m in images[index]:
                 mine[obj_id].append(ours_m)
                 base[obj_id].append(theirs_m)
-        return _mean_auc(mine, max_distance_m), _mean_auc(base, max_distance_m)
+        return (
+            mean_over_objects(per_object_auc(mine, max_distance_m)),
+            mean_over_objects(per_object_auc(base, max_distance_m)),
+        )
 
     auc, baseline_auc = aucs(np.arange(len(images)))
     rng = np.random.default_rng(seed)

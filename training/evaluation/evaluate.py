@@ -157,14 +157,18 @@ def per_object_auc(distances_by_object: Mapping[int, Sequence[float]], cap: floa
     return {obj: 100.0 * vocap_auc(d, cap, undefined=0.0) for obj, d in sorted(distances_by_object.items())}
 
 
+def mean_over_objects(per_object: Mapping[int, float]) -> float:
+    """The summary figure: the mean of the per-object AUCs, so that each object counts once (0 for none)."""
+    return float(np.mean(list(per_object.values()))) if per_object else 0.0
+
+
 def _summarise(instances: Sequence[InstanceResult], key: Callable[[InstanceResult], float], cap: float):
     by_object: dict[int, list[float]] = defaultdict(list)
     for inst in instances:
         by_object[inst.obj_id].append(key(inst))
     per_object = per_object_auc(by_object, cap)
     pooled = 100.0 * vocap_auc([key(i) for i in instances], cap, undefined=0.0) if instances else 0.0
-    mean = float(np.mean(list(per_object.values()))) if per_object else 0.0
-    return AucSummary(mean=mean, pooled=pooled, per_object=per_object)
+    return AucSummary(mean=mean_over_objects(per_object), pooled=pooled, per_object=per_object)
 
 
 # --------------------------------------------------------------------------------------------------------
