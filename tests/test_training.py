@@ -376,6 +376,56 @@ def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
     assert all(e.value != -1.0 for e in points)  # the resumed run's, not the stale ones
 
 
+def test_a_first_stop_signal_is_recorded_and_a_second_acts_as_usual():
+    from training.stop_signals import StopRequests
+
+    before = signal.getsignal(signal.SIGINT)
+    with StopRequests() as requests:
+        signal.raise_signal(signal.SIGTERM)
+        assert requests.received is signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt):  # Ctrl-C while a stop is pending: the default, at once
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_process_group_stops_at_a_step_with_a_checkpoint(fixture_data, tmp_path):
+    """A shutdown's SIGTERM reaches the trainer and its DataLoader worker; the run ends cleanly (exit 143)
+    at a step boundary with last.pt of that step, and --resume goes on from it."""
+    runs = tmp_path / "runs"
+    args = [
+        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=100",
+        "batch_size=1", "max_steps_per_epoch=3", "data.val_split=", "data.workers=1", "--name", "stopped",
+    ]  # fmt: skip
+    script = _entry(tmp_path)
+    process = subprocess.Popen(
+        [sys.executable, str(script), *args], env=_env(), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+        text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        started = process.stdout.readline()  # printed once the stop handler is in place
+        assert "300 steps" in started, started
+        time.sleep(3.0)  # a few steps in
+        os.killpg(process.pid, signal.SIGTERM)
+        out, _ = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    assert process.returncode == 128 + signal.SIGTERM, out
+    state = torch.load(runs / "stopped" / "last.pt", weights_only=True)["train_state"]
+    assert 0 < state["step"] < 300
+    assert f"stopped after step {state['step']} of 300 (SIGTERM); last.pt written" in out
+    assert state["batches_in_epoch"] == state["step"] - 3 * state["epoch"]
+    resumed = [*args[:-2], "time_limit_s=1e-9", *args[-2:], "--resume"]  # one step, then a time-limit stop
+    result = subprocess.run(
+        [sys.executable, str(script), *resumed], env=_env(), capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert torch.load(runs / "stopped" / "last.pt", weights_only=True)["train_state"]["step"] == (
+        state["step"] + 1
+    )
+
+
 @pytest.mark.slow
 def test_two_process_gloo_ddp(fixture_data, tmp_path):
     runs = tmp_path / "runs"
@@ -392,6 +442,56 @@ def test_two_process_gloo_ddp(fixture_data, tmp_path):
     assert "val_auc_adds" in rows[0]
     checkpoint = torch.load(runs / "ddp" / "last.pt", weights_only=True)
     assert not any(k.startswith("module.") for k in checkpoint["model"])
+
+
+def _rank_of(pid: int) -> int | None:
+    """The torchrun RANK in a process's environment (Linux /proc), or None."""
+    try:
+        environ = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    ranks = [item[5:] for item in environ if item.startswith(b"RANK=")]
+    return int(ranks[0]) if ranks else None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs Linux /proc to find a rank's pid")
+def test_ddp_ranks_stop_together_when_one_gets_sigterm(fixture_data, tmp_path):
+    """SIGTERM to rank 1 alone: rank 0 learns of it through the per-step agreement and both stop at the
+    same step, with last.pt of that step (a rank stopping alone would leave the other hanging)."""
+    runs = tmp_path / "runs"
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29534",
+        str(_entry(tmp_path)), "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}",
+        "epochs=200", "batch_size=1", "data.val_split=", "--name", "ddp_stop",
+    ]  # fmt: skip
+    process = subprocess.Popen(
+        command,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        started = process.stdout.readline()  # rank 0's start line: its handler is in place
+        assert "400 steps" in started, started
+        deadline = time.time() + 60
+        rank_one = None
+        while rank_one is None and time.time() < deadline:
+            children = Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split()
+            rank_one = next((int(pid) for pid in children if _rank_of(int(pid)) == 1), None)
+            time.sleep(0.2)
+        assert rank_one is not None, "rank 1 not found"
+        time.sleep(3.0)  # its handler is installed before its first step; let a few steps pass
+        os.kill(rank_one, signal.SIGTERM)
+        out, _ = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    state = torch.load(runs / "ddp_stop" / "last.pt", weights_only=True)["train_state"]
+    assert 0 < state["step"] < 400
+    assert f"stopped after step {state['step']} of 400 (SIGTERM); last.pt written" in out, out[-2000:]
 
 
 @pytest.mark.slow

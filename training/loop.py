@@ -9,6 +9,8 @@ atomically at each epoch end and every `checkpoint_every_steps`), `best.pt` (the
 enabled, of the best validation ADD-S AUC), `results.csv` (per epoch), `results.png` (its curves, redrawn at
 most once a minute and at the end) and TensorBoard events.
 Distributed: launch with `torchrun --nproc_per_node N tinypose.py train ...` (NCCL on CUDA, gloo on CPU).
+SIGTERM or SIGINT stops the run like `time_limit_s` does, at the next step boundary with last.pt written
+(`training.stop_signals`); every process stops at the same step.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import signal
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -35,6 +38,7 @@ from training.losses import SetCriterion
 from training.matcher import HungarianMatcher
 from training.optim import build_optimizer, lr_factor, set_lr
 from training.run_log import PLOT_EVERY_S, write_results
+from training.stop_signals import StopRequests, ignore_stop_signals_in_worker
 from training.train_data import SkipSampler, build_data, resize_batch, step_input_size, targets_to
 from training.validation import validate
 
@@ -132,6 +136,7 @@ class Trainer:
             num_workers=config.data.workers,
             drop_last=True,
             pin_memory=self.device.type == "cuda",
+            worker_init_fn=ignore_stop_signals_in_worker,
         )
         batches = len(self.loader)
         if batches < config.accumulate:
@@ -144,6 +149,8 @@ class Trainer:
             self.steps_per_epoch = min(self.steps_per_epoch, config.max_steps_per_epoch)
         self.total_steps = self.steps_per_epoch * config.epochs
         self.state = TrainState()
+        self.stop_requests = StopRequests()
+        self.stopped_by: str | None = None  # why fit() ended early: "time_limit_s=..." or a signal's name
         if resume_data:
             self._restore(resume_data)
         self.writer = None
@@ -231,31 +238,38 @@ class Trainer:
     # -- training -------------------------------------------------------------------------------------------
 
     def fit(self) -> Path:
+        """Train to the configured end, or until `time_limit_s` or SIGTERM / SIGINT (see `stopped_by`)."""
         cfg = self.config
-        if self.dist.is_main:
-            print(
-                f"tinypose train: {self.run_dir} | {self.init_report} | {self.total_steps} steps", flush=True
-            )
         self._fit_started = time.monotonic()
-        while self.state.epoch < cfg.epochs:
-            if not self.train_epoch():
-                if self.dist.is_main:
-                    print(
-                        f"tinypose train: stopped after step {self.state.step} of {self.total_steps} "
-                        f"(time_limit_s={cfg.time_limit_s:g}); last.pt written, --resume continues",
-                        flush=True,
-                    )
-                break
-            self.state.epoch += 1
-            self.state.batches_in_epoch = 0
-            self.end_epoch()
+        with self.stop_requests:
+            if self.dist.is_main:  # from here on a stop signal is handled
+                print(
+                    f"tinypose train: {self.run_dir} | {self.init_report} | {self.total_steps} steps",
+                    flush=True,
+                )
+            while self.state.epoch < cfg.epochs:
+                if not self.train_epoch():
+                    break
+                self.state.epoch += 1
+                self.state.batches_in_epoch = 0
+                self.end_epoch()  # writes last.pt
+                if self.state.epoch < cfg.epochs:
+                    self.stopped_by = self._stop_reason()
+                    if self.stopped_by:
+                        break
+        if self.stopped_by and self.dist.is_main:
+            print(
+                f"tinypose train: stopped after step {self.state.step} of {self.total_steps} "
+                f"({self.stopped_by}); last.pt written, --resume continues",
+                flush=True,
+            )
         if self.writer:
             self.writer.close()
         barrier(self.dist)
         return self.run_dir
 
     def train_epoch(self) -> bool:
-        """One epoch from where the run is; False when `time_limit_s` stopped it (last.pt is then written)."""
+        """One epoch from where the run is; False when a stop cut it short (last.pt is then written)."""
         from tqdm import tqdm
 
         cfg = self.config
@@ -268,7 +282,6 @@ class Trainer:
         self.ddp.train()
         sums: dict[str, float] = {}
         images_seen, steps_done, start = 0, 0, time.perf_counter()
-        time_is_up = False
         progress = tqdm(
             range(first_step, self.steps_per_epoch),
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -291,29 +304,36 @@ class Trainer:
                     self.writer.add_scalar(f"train/{k}", v, self.state.step)
                 self.writer.add_scalar("train/lr", cfg.optim.lr * factor, self.state.step)
             steps_done += 1
-            time_is_up = self._time_is_up()
+            self.stopped_by = self._stop_reason()
             every = cfg.checkpoint_every_steps
-            if time_is_up or (every and self.state.step % every == 0):
+            if self.stopped_by or (every and self.state.step % every == 0):
                 self.save_last()
-            if time_is_up:
+            if self.stopped_by:
                 break
         progress.close()
         steps_done = max(1, steps_done)
         self._epoch_means = {k: v / steps_done for k, v in sums.items()}
         self._epoch_rate = images_seen / max(time.perf_counter() - start, 1e-9)
-        return not time_is_up
+        return not self.stopped_by
 
-    def _time_is_up(self) -> bool:
-        """Whether `time_limit_s` has passed; under DDP rank 0 decides, so every process stops together."""
+    def _stop_reason(self) -> str | None:
+        """Why the run should stop now, if it should: a signal's name or `time_limit_s`; None to go on.
+
+        Under DDP the processes agree (the largest code wins: a signal's number over the time limit's 1), so
+        every one stops at the same step, with the same reason, even when a signal reached only some."""
         limit = self.config.time_limit_s
-        if not limit:
-            return False
-        up = time.monotonic() - self._fit_started >= limit
+        signalled = self.stop_requests.received
+        if signalled:
+            code = int(signalled)
+        else:
+            code = int(bool(limit) and time.monotonic() - self._fit_started >= limit)
         if self.dist.enabled:
-            flag = torch.tensor([1.0 if up else 0.0], device=self.device)
-            torch.distributed.broadcast(flag, src=0)
-            up = bool(flag.item())
-        return up
+            flag = torch.tensor([float(code)], device=self.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            code = int(flag.item())
+        if code > 1:
+            return signal.Signals(code).name
+        return f"time_limit_s={limit:g}" if code == 1 else None
 
     def train_step(self, batches: Iterator) -> dict[str, float]:
         cfg = self.config

@@ -26,11 +26,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Train; a run stopped by SIGTERM / SIGINT (last.pt written) exits with 128 + the signal's number."""
+    import signal
+
     from training.config import load_config
-    from training.loop import train
+    from training.loop import Trainer
 
     overrides = list(args.overrides) + ([f"name={args.name}"] if args.name else [])
     config = load_config(args.config, overrides)
-    run_dir = train(config, resume=args.resume, resume_overrides=tuple(overrides))
-    print(f"tinypose train: done, {run_dir}")
+    trainer = Trainer(config, resume=args.resume, resume_overrides=tuple(overrides))
+    run_dir = trainer.fit()
+    if trainer.stopped_by in signal.Signals.__members__:
+        return 128 + signal.Signals[trainer.stopped_by].value
+    print(f"tinypose train: {'stopped' if trainer.stopped_by else 'done'}, {run_dir}")
     return 0
