@@ -416,14 +416,14 @@ def test_sigterm_to_the_process_group_stops_at_a_step_with_a_checkpoint(fixture_
     assert 0 < state["step"] < 300
     assert f"stopped after step {state['step']} of 300 (SIGTERM); last.pt written" in out
     assert state["batches_in_epoch"] == state["step"] - 3 * state["epoch"]
-    resumed = [*args[:-2], "time_limit_s=1e-9", *args[-2:], "--resume"]  # one step, then a time-limit stop
+    # resumed with a nearer end: it goes on from the stop to the end of the next epoch
+    resumed = [*args[:-2], f"epochs={state['epoch'] + 2}", *args[-2:], "--resume"]
     result = subprocess.run(
         [sys.executable, str(script), *resumed], env=_env(), capture_output=True, text=True, timeout=300
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    assert torch.load(runs / "stopped" / "last.pt", weights_only=True)["train_state"]["step"] == (
-        state["step"] + 1
-    )
+    final = torch.load(runs / "stopped" / "last.pt", weights_only=True)["train_state"]
+    assert (final["step"], final["epoch"]) == (3 * (state["epoch"] + 2), state["epoch"] + 2)
 
 
 @pytest.mark.slow

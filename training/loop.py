@@ -253,8 +253,8 @@ class Trainer:
                 self.state.epoch += 1
                 self.state.batches_in_epoch = 0
                 self.end_epoch()  # writes last.pt
-                if self.state.epoch < cfg.epochs:
-                    self.stopped_by = self._stop_reason()
+                if self.state.epoch < cfg.epochs:  # a signal during the epoch's end (validation) stops here
+                    self.stopped_by = self._stop_reason(check_time=False)
                     if self.stopped_by:
                         break
         if self.stopped_by and self.dist.is_main:
@@ -316,8 +316,11 @@ class Trainer:
         self._epoch_rate = images_seen / max(time.perf_counter() - start, 1e-9)
         return not self.stopped_by
 
-    def _stop_reason(self) -> str | None:
+    def _stop_reason(self, check_time: bool = True) -> str | None:
         """Why the run should stop now, if it should: a signal's name or `time_limit_s`; None to go on.
+
+        The time limit is checked after optimiser steps only (`check_time`), so that a resumed run always
+        makes progress.
 
         Under DDP the processes agree (the largest code wins: a signal's number over the time limit's 1), so
         every one stops at the same step, with the same reason, even when a signal reached only some."""
@@ -326,7 +329,7 @@ class Trainer:
         if signalled:
             code = int(signalled)
         else:
-            code = int(bool(limit) and time.monotonic() - self._fit_started >= limit)
+            code = int(check_time and bool(limit) and time.monotonic() - self._fit_started >= limit)
         if self.dist.enabled:
             flag = torch.tensor([float(code)], device=self.device)
             torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
