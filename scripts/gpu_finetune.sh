@@ -18,9 +18,9 @@
 # Usage: scripts/gpu_finetune.sh OUT_DIR. Settings from the environment [defaults]:
 #   MODELS         YCB textured scans, one folder per object [none: procedural colours on the bundled geometry]
 #   WORK           scratch folder for the data and the run [/tmp/tinypose-job]
-#   SPLITS         training splits as SEED:FOCAL_JITTER[:MODEL_DISTRACTORS[:CAMERA]] [every train_* split of
-#                  configs/synth-ycbv-splits.txt, the recipe of the model card]; rendering is cheap next
-#                  to training, so more seeds add variety
+#   SPLITS         training splits as SEED:FOCAL_JITTER[:MODEL_DISTRACTORS[:CAMERA[:BEHIND[:ELEVATION]]]]
+#                  [every train_* split of configs/synth-ycbv-splits.txt, the recipe of the model card];
+#                  rendering is cheap next to training, so more seeds add variety
 #   SCENES, IMAGES_PER_SCENE   per training split [4, 100]: every seed's variety at a fraction of the CPU
 #                  recipe's 3,000 images; VAL_IMAGES [100] (seed 12)
 #   TRAIN_SECONDS, DROP_SECONDS   training time at the constant rate, then at a tenth [240, 60]
@@ -48,7 +48,8 @@ OUT_DIR=${1:?usage: scripts/gpu_finetune.sh OUT_DIR}
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 WORK=${WORK:-/tmp/tinypose-job}
-SPLITS=${SPLITS:-$(awk '$1 ~ /^train_/ {printf "%s:%s:%s:%s ", $2, $3, $5, $6}' configs/synth-ycbv-splits.txt)}
+SPLITS=${SPLITS:-$(awk '$1 ~ /^train_/ {printf "%s:%s:%s:%s:%s:%s ", $2, $3, $5, $6, $7, $8}' \
+    configs/synth-ycbv-splits.txt)}
 SCENES=${SCENES:-4}
 IMAGES_PER_SCENE=${IMAGES_PER_SCENE:-100}
 VAL_IMAGES=${VAL_IMAGES:-100}
@@ -99,13 +100,19 @@ synth() {
 }
 train_splits=()
 for spec in $SPLITS; do
-    IFS=: read -r seed jitter distractors camera <<<"$spec"
+    IFS=: read -r seed jitter distractors camera behind elevation <<<"$spec"
     extra=() about=""  # a field left out keeps tinypose synth's own default
     if [ -n "$distractors" ]; then
         extra+=(--model-distractors "$distractors") about+=", up to $distractors distractor models"
     fi
     if [ -n "$camera" ]; then
         extra+=(--camera "$camera") about+=", camera $camera"
+    fi
+    if [ -n "$behind" ]; then
+        extra+=(--behind "$behind") about+=", behind $behind"
+    fi
+    if [ -n "$elevation" ]; then
+        extra+=(--camera-elevation "$elevation") about+=", elevation $elevation"
     fi
     stamp "render train_synt_s$seed (camera jitter $jitter$about)"
     synth --scenes "$SCENES" --images-per-scene "$IMAGES_PER_SCENE" --seed "$seed" --camera-jitter "$jitter" \

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Render the textured synthetic splits of the bundled model (configs/synth-ycbv-splits.txt lists each one's
-# seed, focal jitter, size, unannotated distractor models and camera) with `tinypose synth`, so the whole
-# recipe's data comes from one list.
+# seed, focal jitter, size, unannotated distractor models, camera, places behind others and camera elevation)
+# with `tinypose synth`, so the whole recipe's data comes from one list.
 #
 # Usage: scripts/render_synth_ycbv.sh [SPLIT ...]   every split of the list when none is named
 # Settings from the environment [defaults]:
@@ -28,14 +28,15 @@ for name in "${wanted[@]}"; do
     fi
 done
 
-grep -v '^#' "$LIST" | while read -r split seed jitter scenes distractors camera; do
+grep -v '^#' "$LIST" | while read -r split seed jitter scenes distractors camera behind elevation; do
     [ -n "$split" ] || continue
     if [ "${#wanted[@]}" -gt 0 ] && ! printf '%s\n' "${wanted[@]}" | grep -qx "$split"; then
         continue
     fi
     echo "render_synth_ycbv: $split (seed $seed, camera $camera, focal jitter $jitter, $scenes scenes," \
-        "up to $distractors distractor models)"
+        "up to $distractors distractor models, behind $behind, elevation $elevation)"
     $TINYPOSE synth --out "$DATA" --models "$YCB_MODELS" --objects ycbv:2,4,5,12,14,15 --workers "$WORKERS" \
         --objects-per-image 3,5 --scenes "$scenes" --images-per-scene 100 --seed "$seed" \
-        --camera "$camera" --camera-jitter "$jitter" --model-distractors "$distractors" --split "$split" </dev/null
+        --camera "$camera" --camera-jitter "$jitter" --model-distractors "$distractors" --behind "$behind" \
+        --camera-elevation "$elevation" --split "$split" </dev/null
 done

@@ -25,7 +25,7 @@ def _run(*splits: str, **env: str) -> subprocess.CompletedProcess:
 
 def test_the_split_list_is_well_formed():
     rows = _rows()
-    assert all(len(row) == 6 for row in rows), rows
+    assert all(len(row) == 8 for row in rows), rows
     names = [row[0] for row in rows]
     seeds = [int(row[1]) for row in rows]
     assert len(set(names)) == len(names) and len(set(seeds)) == len(seeds)
@@ -35,6 +35,14 @@ def test_the_split_list_is_well_formed():
 
     for row in rows:  # the camera: `ycbv` or fx,fy,cx,cy,width,height, as `tinypose synth --camera` takes it
         CameraConfig.parse(row[5])
+    import tinypose
+    from training.synthesis.command import config_from_args
+
+    for row in rows:  # the places behind others and the elevation range: what `tinypose synth` accepts
+        args = ["synth", "--out", "x", "--behind", row[6], "--camera-elevation", row[7]]
+        config_from_args(tinypose.parse(args))
+    validation = [row for row in rows if row[0].startswith("val_")]
+    assert all(row[6:] == ["0", "15,75"] for row in validation)  # the selection splits stay as they were
 
 
 def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
@@ -50,6 +58,8 @@ def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
         assert argv[argv.index("--camera-jitter") + 1] == row[2]
         assert argv[argv.index("--scenes") + 1] == row[3]
         assert argv[argv.index("--model-distractors") + 1] == row[4]
+        assert argv[argv.index("--behind") + 1] == row[6]
+        assert argv[argv.index("--camera-elevation") + 1] == row[7]
         assert argv[argv.index("--models") + 1] == "/scans"
         assert argv[argv.index("--out") + 1] == "/tmp/data"
         assert argv[argv.index("--objects") + 1] == "ycbv:2,4,5,12,14,15"

@@ -359,6 +359,42 @@ def test_cli_registers_synth() -> None:
     assert config_from_args(parser.parse_args(["synth", "--out", "x"])).scene.max_model_distractors == 3
     with pytest.raises(ConfigError, match="--model-distractors"):
         config_from_args(parser.parse_args(["synth", "--out", "x", "--model-distractors", "-1"]))
+    cluttered = config_from_args(
+        parser.parse_args(["synth", "--out", "x", "--behind", "0.5", "--camera-elevation", "10,45"])
+    )
+    assert cluttered.scene.behind_probability == 0.5 and cluttered.scene.camera_elevation_deg == (10.0, 45.0)
+    default = config_from_args(parser.parse_args(["synth", "--out", "x"])).scene
+    assert default.behind_probability == 0.0 and default.camera_elevation_deg == (15.0, 75.0)
+    for flag, value in (("--behind", "1.5"), ("--camera-elevation", "50,20"), ("--camera-elevation", "low")):
+        with pytest.raises(ConfigError, match=flag):
+            config_from_args(parser.parse_args(["synth", "--out", "x", flag, value]))
+
+
+def test_behind_places_an_object_beyond_another_as_the_camera_sees_it() -> None:
+    """`behind_probability=1`: the second footprint lies farther from the camera than the first, near the
+    same line of sight (partly hidden), and not overlapping it."""
+    from training.synthesis import tabletop
+
+    rest = tabletop.StablePoses(np.eye(4)[None], np.ones(1), np.array([40.0]))
+    view = tabletop.look_at_table(azimuth=0.7, elevation=math.radians(30.0), distance_mm=900.0)
+    K = np.array([[1066.0, 0.0, 320.0], [0.0, 1067.0, 240.0], [0.0, 0.0, 1.0]])
+    camera = -view.R.T @ view.t
+    behind = 0
+    for seed in range(20):
+        poses = tabletop.place_objects(np.random.default_rng(seed), [rest, rest], view, K, 640, 480,
+                                       behind_probability=1.0)  # fmt: skip
+        if poses[1] is None:
+            continue
+        front_xy, back_xy = (view.R.T @ (t - view.t) for _, t in poses)
+        assert np.linalg.norm(back_xy[:2] - front_xy[:2]) >= 0.9 * 80.0  # footprints apart
+        to_front = front_xy[:2] - camera[:2]
+        to_back = back_xy[:2] - camera[:2]
+        assert np.linalg.norm(to_back) > np.linalg.norm(to_front)
+        direction, offset = to_front / np.linalg.norm(to_front), back_xy[:2] - front_xy[:2]
+        sideways = abs(direction[0] * offset[1] - direction[1] * offset[0])
+        assert sideways <= 0.4 * 40.0 + 1e-6  # within the front footprint's sight line
+        behind += 1
+    assert behind >= 10
 
 
 def test_closed_outward_surfaces_are_recognised() -> None:

@@ -81,6 +81,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="at most this many unannotated models of --models (those --objects leaves out) standing among "
         "the objects of an image, uniform from 0 (default 3): the objects a detector must learn to pass over",
     )
+    p.add_argument(
+        "--behind",
+        type=float,
+        default=None,
+        metavar="P",
+        help="how often an object on the table is placed just behind another one as the camera sees it, so "
+        "that it is partly hidden, as in cluttered real scenes (default 0: every place uniform)",
+    )
+    p.add_argument(
+        "--camera-elevation",
+        default=None,
+        metavar="LO,HI",
+        help="degrees above the table plane the camera looks down from, uniform in [LO, HI] (default "
+        "15,75); low views hide objects behind each other more",
+    )
     p.add_argument("--backgrounds", default=None, help="folder of background photos (else procedural only)")
     p.add_argument("--preset", default="default", choices=("default", "ci"))
     p.add_argument("--split", default=None, help="split folder name (default: train_synt, as in BOP)")
@@ -137,6 +152,16 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
     if args.model_distractors is not None:
         scene = changes.get("scene", config.scene)
         changes["scene"] = replace(scene, max_model_distractors=args.model_distractors)
+    if args.behind is not None:
+        changes["scene"] = replace(changes.get("scene", config.scene), behind_probability=args.behind)
+    if args.camera_elevation:
+        try:
+            low, high = (float(x) for x in args.camera_elevation.split(","))
+        except ValueError as err:
+            raise ConfigError(
+                f"--camera-elevation wants LO,HI in degrees, got {args.camera_elevation!r}"
+            ) from err
+        changes["scene"] = replace(changes.get("scene", config.scene), camera_elevation_deg=(low, high))
     if args.backgrounds:
         changes["background"] = replace(config.background, image_dir=args.backgrounds)
     return replace(config, camera=camera, **changes)

@@ -94,6 +94,9 @@ class SceneConfig:
     wall_probability: float = 0.6  # a textured wall behind the table
     camera_elevation_deg: tuple[float, float] = (15.0, 75.0)  # above the table plane
     max_model_distractors: int = 3  # unannotated models of the --models folder standing among the objects
+    # On the table, how often an object (or model distractor) is placed just behind one already there, as
+    # seen from the camera, so that it is partly hidden (0: every place uniform over the visible table).
+    behind_probability: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.min_objects <= self.max_objects:
@@ -107,6 +110,16 @@ class SceneConfig:
             raise ConfigError(
                 "scene.max_model_distractors (--model-distractors) must be >= 0, "
                 f"got {self.max_model_distractors}"
+            )
+        low, high = self.camera_elevation_deg
+        if not 0.0 < low <= high < 90.0:
+            raise ConfigError(
+                "scene.camera_elevation_deg (--camera-elevation) must satisfy 0 < LO <= HI < 90 degrees, "
+                f"got {low:g}, {high:g}"
+            )
+        if not 0.0 <= self.behind_probability <= 1.0:
+            raise ConfigError(
+                f"scene.behind_probability (--behind) must lie in [0, 1], got {self.behind_probability}"
             )
 
 

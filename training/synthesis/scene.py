@@ -178,7 +178,14 @@ class SceneSampler:
         view = tabletop.sample_view(rng, sc.camera_elevation_deg, (lo, hi))
         everyone = chosen + extra
         poses = tabletop.place_objects(
-            rng, [self.stable(m) for m in everyone], view, K, w, h, sc.centre_margin
+            rng,
+            [self.stable(m) for m in everyone],
+            view,
+            K,
+            w,
+            h,
+            sc.centre_margin,
+            behind_probability=sc.behind_probability,
         )
         objects, distractors = [], []
         for i, (model, pose) in enumerate(zip(everyone, poses, strict=True)):

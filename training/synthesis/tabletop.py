@@ -109,10 +109,16 @@ def place_objects(
     height: int,
     margin: float = 0.05,
     tries: int = 40,
+    behind_probability: float = 0.0,
 ) -> list[tuple[np.ndarray, np.ndarray] | None]:
     """Camera-frame (R, t mm) for each model resting on the table, footprints disjoint, centres inside the
-    image `margin` away from its edges; None for a model that found no free place."""
+    image `margin` away from its edges; None for a model that found no free place.
+
+    With `behind_probability` a model's place is drawn, that often, just behind one already placed as seen
+    from the camera, so that the front one hides part of it: the heavy occlusion of cluttered real scenes,
+    which uniform places rarely make."""
     spread = view.distance_mm * 0.5 * width / K[0, 0]  # half the visible table width at the look-at point
+    camera_xy = (-view.R.T @ view.t)[:2]
     taken: list[tuple[np.ndarray, float]] = []
     out: list[tuple[np.ndarray, np.ndarray] | None] = []
     for model_poses in poses:
@@ -120,7 +126,10 @@ def place_objects(
         for _ in range(tries):
             k = model_poses.sample(rng)
             radius = float(model_poses.footprint_mm[k])
-            xy = rng.uniform(-1.0, 1.0, size=2) * spread
+            if behind_probability > 0 and taken and rng.random() < behind_probability:
+                xy = _behind(rng, taken[int(rng.integers(len(taken)))], radius, camera_xy)
+            else:
+                xy = rng.uniform(-1.0, 1.0, size=2) * spread
             if any(np.linalg.norm(xy - c) < 0.9 * (radius + r) for c, r in taken):
                 continue
             T = model_poses.transforms[k]
@@ -140,6 +149,19 @@ def place_objects(
             break
         out.append(result)
     return out
+
+
+def _behind(
+    rng: np.random.Generator, front: tuple[np.ndarray, float], radius: float, camera_xy: np.ndarray
+) -> np.ndarray:
+    """A table place (mm) for a footprint of `radius` just beyond `front` on the line from the camera,
+    shifted sideways by up to 0.6 of the front footprint so that it is partly, not wholly, hidden."""
+    centre, front_radius = front
+    away = centre - camera_xy
+    away /= max(float(np.linalg.norm(away)), 1e-9)
+    side = np.array([-away[1], away[0]])
+    gap = (front_radius + radius) * rng.uniform(0.9, 1.1)
+    return centre + gap * away + rng.uniform(-0.4, 0.4) * front_radius * side
 
 
 def plane_pose(
