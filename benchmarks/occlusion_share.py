@@ -65,7 +65,10 @@ def main() -> None:
         )
     )  # fmt: skip
     print(f"visible fraction of the annotated instances, {scenes * min(args.images, 100)} images per layout")
-    header = "  ".join(f"[{lo:.1f},{hi:.1f})" for lo, hi in zip(BINS[:-1], BINS[1:], strict=True))
+    header = "  ".join(
+        f"[{lo:.1f},{min(hi, 1.0):.1f}{')' if hi < 1.0 else ']'}"
+        for lo, hi in zip(BINS[:-1], BINS[1:], strict=True)
+    )
     print(f"{'layout':<30} {'inst/img':>8}  {header}  0.1-0.3  <0.5")
     shares = {}
     for name, (behind, elevation) in LAYOUTS.items():
