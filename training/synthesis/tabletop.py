@@ -155,7 +155,7 @@ def _behind(
     rng: np.random.Generator, front: tuple[np.ndarray, float], radius: float, camera_xy: np.ndarray
 ) -> np.ndarray:
     """A table place (mm) for a footprint of `radius` just beyond `front` on the line from the camera,
-    shifted sideways by up to 0.6 of the front footprint so that it is partly, not wholly, hidden."""
+    shifted sideways by up to 0.4 of the front footprint so that it is partly, not wholly, hidden."""
     centre, front_radius = front
     away = centre - camera_xy
     away /= max(float(np.linalg.norm(away)), 1e-9)
