@@ -108,7 +108,6 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
     """The SynthConfig of a preset with the command-line overrides applied."""
     from dataclasses import replace
 
-    from model.errors import ConfigError
     from training.synthesis.config import CameraConfig, preset
     from training.synthesis.resolution import parse_resolutions
 
@@ -144,10 +143,7 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
             principal_jitter_px=0.0 if still else camera.principal_jitter_px,
         )
     if args.objects_per_image:
-        try:
-            lo, hi = (int(x) for x in args.objects_per_image.split(","))
-        except ValueError as err:
-            raise ConfigError(f"--objects-per-image wants MIN,MAX, got {args.objects_per_image!r}") from err
+        lo, hi = _number_pair(args.objects_per_image, int, "--objects-per-image wants MIN,MAX")
         changes["scene"] = replace(config.scene, min_objects=lo, max_objects=hi)
     if args.model_distractors is not None:
         scene = changes.get("scene", config.scene)
@@ -155,16 +151,22 @@ def config_from_args(args: argparse.Namespace) -> SynthConfig:
     if args.behind is not None:
         changes["scene"] = replace(changes.get("scene", config.scene), behind_probability=args.behind)
     if args.camera_elevation:
-        try:
-            low, high = (float(x) for x in args.camera_elevation.split(","))
-        except ValueError as err:
-            raise ConfigError(
-                f"--camera-elevation wants LO,HI in degrees, got {args.camera_elevation!r}"
-            ) from err
+        low, high = _number_pair(args.camera_elevation, float, "--camera-elevation wants LO,HI in degrees")
         changes["scene"] = replace(changes.get("scene", config.scene), camera_elevation_deg=(low, high))
     if args.backgrounds:
         changes["background"] = replace(config.background, image_dir=args.backgrounds)
     return replace(config, camera=camera, **changes)
+
+
+def _number_pair(text: str, kind: type, wants: str) -> tuple:
+    """`A,B` as two numbers of `kind`; a ConfigError "WANTS, got 'TEXT'" otherwise."""
+    from model.errors import ConfigError
+
+    try:
+        first, second = (kind(x) for x in text.split(","))
+    except ValueError as err:
+        raise ConfigError(f"{wants}, got {text!r}") from err
+    return first, second
 
 
 def run(args: argparse.Namespace) -> int:
