@@ -41,8 +41,11 @@ def test_the_split_list_is_well_formed():
     for row in rows:  # the places behind others and the elevation range: what `tinypose synth` accepts
         args = ["synth", "--out", "x", "--behind", row[6], "--camera-elevation", row[7]]
         config_from_args(tinypose.parse(args))
-    validation = [row for row in rows if row[0].startswith("val_")]
-    assert all(row[6:] == ["0", "15,75"] for row in validation)  # the selection splits stay as they were
+    selection = [row for row in rows if row[0] in ("val_synt", "val_synt_wide")]
+    assert len(selection) == 2 and all(row[6:] == ["0", "15,75"] for row in selection)  # as they were
+    occluded = next(row for row in rows if row[0] == "val_synt_occ")  # laid out like the occluded training
+    training_layouts = [row[6:] for row in rows if row[0].startswith("train_")]
+    assert float(occluded[6]) > 0 and occluded[6:] in training_layouts
 
 
 def test_named_splits_render_with_their_seed_jitter_size_and_distractors():
