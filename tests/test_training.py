@@ -296,6 +296,31 @@ def test_time_limit_stops_with_a_checkpoint_that_resume_continues(fixture_data, 
         load_config(CI_CONFIG, ["time_limit_s=-1"])
 
 
+def test_an_epoch_split_by_a_stop_is_logged_over_all_its_steps(fixture_data, tmp_path):
+    """A stop on an epoch's last step and its resume log the same epoch rows as a run never stopped: the
+    epoch's running totals travel in last.pt, so the row after the resume is not that of the empty rest."""
+    from training.loop import train
+
+    def overrides(name: str, limit: str) -> list[str]:
+        return [
+            f"data.root={fixture_data}", f"runs_dir={tmp_path}", "epochs=2", "batch_size=1",
+            "max_steps_per_epoch=1", "data.val_split=", f"name={name}", f"time_limit_s={limit}",
+        ]  # fmt: skip
+
+    whole = train(load_config(CI_CONFIG, overrides("whole", "0")))
+    split = train(load_config(CI_CONFIG, overrides("split", "1e-9")))  # stops after step 1, the epoch's last
+    stopped = torch.load(split / "last.pt", weights_only=True)["train_state"]
+    assert (stopped["step"], stopped["epoch"], stopped["epoch_totals"]["steps"]) == (1, 0, 1)
+    resumed_config = load_config(CI_CONFIG, overrides("split", "1e-9"))
+    train(resumed_config, resume=True, resume_overrides=("time_limit_s=0",))
+    expected, resumed = _rows(whole), _rows(split)
+    assert [int(r["step"]) for r in resumed] == [1, 2]
+    for a, b in zip(expected, resumed, strict=True):
+        for term in ("loss", "adds", "class"):
+            assert math.isclose(float(a[term]), float(b[term]), rel_tol=1e-4), (term, a, b)
+        assert float(b["images_per_s"]) > 0
+
+
 def test_curves_are_drawn_on_the_first_and_last_epoch_not_every_one(fixture_data, tmp_path, monkeypatch):
     """results.csv gets every epoch; results.png (matplotlib) once a minute at most, and at the end."""
     import training.run_log

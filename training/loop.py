@@ -21,7 +21,7 @@ import os
 import signal
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,29 @@ def atomic_save(data: dict, path: Path) -> None:
 
 
 @dataclass
+class EpochTotals:
+    """The epoch in progress so far, kept in last.pt: an epoch that a stop and `--resume` split in parts is
+    logged (results.csv, and best.pt without validation) over all its steps, not only the last part's."""
+
+    sums: dict[str, float] = field(default_factory=dict)  # per loss term, over the epoch's steps
+    steps: int = 0
+    images: int = 0
+    seconds: float = 0.0  # spent in the epoch's steps (not the time between a stop and its resume)
+
+    def add(self, terms: dict[str, float], images: int) -> None:
+        for k, v in terms.items():
+            self.sums[k] = self.sums.get(k, 0.0) + v
+        self.steps += 1
+        self.images += images
+
+    def means(self) -> dict[str, float]:
+        return {k: v / max(1, self.steps) for k, v in self.sums.items()}
+
+    def images_per_s(self) -> float:
+        return self.images / max(self.seconds, 1e-9)
+
+
+@dataclass
 class TrainState:
     """Where the run is; saved in last.pt so that `--resume` continues exactly."""
 
@@ -60,6 +83,7 @@ class TrainState:
     batches_in_epoch: int = 0  # micro-batches of `epoch` already consumed
     best_metric: float = -math.inf
     history: list[dict[str, Any]] = field(default_factory=list)
+    epoch_totals: EpochTotals = field(default_factory=EpochTotals)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -206,6 +230,7 @@ class Trainer:
                     "best_metric": self.state.best_metric,
                     "history": self.state.history,
                     "total_steps": self.total_steps,
+                    "epoch_totals": asdict(self.state.epoch_totals),
                 },
                 "train_config": self.config.to_dict(),
             }
@@ -233,6 +258,7 @@ class Trainer:
             batches_in_epoch=saved["batches_in_epoch"],
             best_metric=saved["best_metric"],
             history=list(saved["history"]),
+            epoch_totals=EpochTotals(**saved.get("epoch_totals", {})),  # absent in older checkpoints
         )
 
     # -- training -------------------------------------------------------------------------------------------
@@ -252,6 +278,7 @@ class Trainer:
                     break
                 self.state.epoch += 1
                 self.state.batches_in_epoch = 0
+                self.state.epoch_totals = EpochTotals()
                 self.end_epoch()  # writes last.pt
                 if self.state.epoch < cfg.epochs:  # a signal during the epoch's end (validation) stops here
                     self.stopped_by = self._stop_reason(check_time=False)
@@ -280,8 +307,9 @@ class Trainer:
         self.skip_sampler.skip = self.state.batches_in_epoch * cfg.batch_size
         batches = iter(self.loader)
         self.ddp.train()
-        sums: dict[str, float] = {}
-        images_seen, steps_done, start = 0, 0, time.perf_counter()
+        totals = self.state.epoch_totals
+        seconds_before = totals.seconds
+        images_seen, start = 0, time.perf_counter()
         progress = tqdm(
             range(first_step, self.steps_per_epoch),
             desc=f"epoch {epoch + 1}/{cfg.epochs}",
@@ -292,9 +320,10 @@ class Trainer:
             factor = lr_factor(self.state.step, self.total_steps, cfg.optim)
             set_lr(self.optimizer, factor)
             terms = self.train_step(batches)
-            images_seen += cfg.batch_size * cfg.accumulate * self.dist.world_size
-            for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + v
+            step_images = cfg.batch_size * cfg.accumulate * self.dist.world_size
+            images_seen += step_images
+            totals.add(terms, step_images)
+            totals.seconds = seconds_before + (time.perf_counter() - start)
             rate = images_seen / max(time.perf_counter() - start, 1e-9)
             progress.set_postfix(
                 loss=f"{terms['loss']:.3f}", adds=f"{terms.get('adds', 0):.4f}", img_s=f"{rate:.1f}"
@@ -303,7 +332,6 @@ class Trainer:
                 for k, v in terms.items():
                     self.writer.add_scalar(f"train/{k}", v, self.state.step)
                 self.writer.add_scalar("train/lr", cfg.optim.lr * factor, self.state.step)
-            steps_done += 1
             self.stopped_by = self._stop_reason()
             every = cfg.checkpoint_every_steps
             if self.stopped_by or (every and self.state.step % every == 0):
@@ -311,9 +339,8 @@ class Trainer:
             if self.stopped_by:
                 break
         progress.close()
-        steps_done = max(1, steps_done)
-        self._epoch_means = {k: v / steps_done for k, v in sums.items()}
-        self._epoch_rate = images_seen / max(time.perf_counter() - start, 1e-9)
+        self._epoch_means = totals.means()
+        self._epoch_rate = totals.images_per_s()
         return not self.stopped_by
 
     def _stop_reason(self, check_time: bool = True) -> str | None:
