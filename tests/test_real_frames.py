@@ -55,13 +55,17 @@ def test_render_of_the_ground_truth_lies_on_the_real_photo(real_frame) -> None:
 
 ONNX = Path(__file__).resolve().parents[1] / "model" / "weights" / "tinydetr_pose_synth_ycbv.onnx"
 PINNED = ONNX.parent / "metrics.json"
+# The floor under every bundle, kept here rather than in the bundle's own metrics.json so that re-pinning a
+# weaker model does not lower it: the objects the served answer has found on this frame, each with ADD-S
+# within 20 % of its diameter (the soup can, 13 % visible behind the mustard bottle, is not yet among them).
+FOUND_WITHIN_FIFTH_OF_DIAMETER = {2, 5, 15}  # cracker box, mustard bottle, power drill
 
 
 @pytest.mark.slow
 def test_bundled_model_on_the_real_frame_keeps_what_was_measured(real_ycbv_split, ycb_textured_models):
     """The service's default answer on the real frame: each object found (IoU >= 0.5 at the served
     threshold) stays found, and no object's IoU or ADD-S (as a fraction of its diameter) gets worse than
-    pinned in metrics.json by more than 0.05."""
+    pinned in metrics.json by more than 0.05; whatever metrics.json pins, the floor above holds."""
     import json
 
     from training.evaluation.heldout import real_frame_report
@@ -78,3 +82,6 @@ def test_bundled_model_on_the_real_frame_keeps_what_was_measured(real_ycbv_split
         if expected["adds_over_diameter"] is not None:
             assert got["adds_over_diameter"] is not None, (expected, got)
             assert got["adds_over_diameter"] <= expected["adds_over_diameter"] + 0.05, (expected, got)
+    for obj_id in FOUND_WITHIN_FIFTH_OF_DIAMETER:
+        got = measured[obj_id]
+        assert got["found"] and got["adds_over_diameter"] <= 0.2, got
