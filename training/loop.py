@@ -323,8 +323,9 @@ class Trainer:
             step_images = cfg.batch_size * cfg.accumulate * self.dist.world_size
             images_seen += step_images
             totals.add(terms, step_images)
-            totals.seconds = seconds_before + (time.perf_counter() - start)
-            rate = images_seen / max(time.perf_counter() - start, 1e-9)
+            elapsed = time.perf_counter() - start
+            totals.seconds = seconds_before + elapsed
+            rate = images_seen / max(elapsed, 1e-9)
             progress.set_postfix(
                 loss=f"{terms['loss']:.3f}", adds=f"{terms.get('adds', 0):.4f}", img_s=f"{rate:.1f}"
             )

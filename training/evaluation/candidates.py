@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from training.evaluation.error_budget import visibility_label
+
 SELECTION_SPLITS = ("val_synt", "val_synt_wide")  # the splits a version is chosen on
 OCCLUDED_SPLIT = "val_synt_occ"  # heavy occlusion, reported per visibility stratum
 
@@ -58,7 +60,10 @@ def summarise_candidate(name: str, by_split: dict[str, dict[str, Any]]) -> Candi
     auc = {split: float(metrics["auc_adds"]["mean"]) for split, metrics in by_split.items()}
     selection = by_split.get(SELECTION_SPLITS[0], {})
     threshold, precision, recall = _calibrated(selection.get("served"))
-    baseline = selection.get("baseline")
+    difference, interval = None, None
+    if baseline := selection.get("baseline"):
+        low, high = baseline["interval_95"]
+        difference, interval = float(baseline["difference"]), (float(low), float(high))
     occluded = by_split.get(OCCLUDED_SPLIT, {})
     return CandidateSummary(
         name=name,
@@ -66,10 +71,8 @@ def summarise_candidate(name: str, by_split: dict[str, dict[str, Any]]) -> Candi
         threshold=threshold,
         precision=precision,
         recall=recall,
-        difference=float(baseline["difference"]) if baseline else None,
-        interval_95=(float(baseline["interval_95"][0]), float(baseline["interval_95"][1]))
-        if baseline
-        else None,
+        difference=difference,
+        interval_95=interval,
         strata=list(occluded.get("error_budget", {}).get("by_visibility", [])),
     )
 
@@ -106,7 +109,7 @@ def format_table(candidates: list[CandidateSummary]) -> str:
     if strata:
         bounds = [(s["low"], s["high"], s["instances"]) for s in strata[0].strata]
         lines += ["", f"{OCCLUDED_SPLIT}, pooled ADD-S AUC by visible fraction:", ""]
-        names = [f"[{lo:.1f}, {hi:.1f}{']' if hi >= 1.0 else ')'} ({n})" for lo, hi, n in bounds]
+        names = [f"{visibility_label(lo, hi)} ({n})" for lo, hi, n in bounds]
         lines.append("| candidate | " + " | ".join(names) + " |")
         lines.append("|---" + "|---:" * len(bounds) + "|")
         for c in strata:

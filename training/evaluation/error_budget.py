@@ -190,6 +190,11 @@ def error_budget_json(budget: ErrorBudget) -> dict[str, Any]:
     return asdict(budget)
 
 
+def visibility_label(low: float, high: float) -> str:
+    """A stratum's interval as printed: half-open, closed at 1 (the last stratum includes fully visible)."""
+    return f"[{low:.1f}, {high:.1f}{']' if high >= 1.0 else ')'}"
+
+
 def format_error_budget(budget: ErrorBudget) -> str:
     """The terminal table of `tinypose eval --error-budget`."""
     base = budget.auc_adds_mean["as predicted"]
@@ -209,9 +214,8 @@ def format_error_budget(budget: ErrorBudget) -> str:
         "visible fraction  instances  ADD-S AUC  (true depth)  median |t_z error|  depth slope",
     ]
     for stratum in budget.by_visibility:
-        closing = "]" if stratum.high >= 1.0 else ")"
         lines.append(
-            f"[{stratum.low:.1f}, {stratum.high:.1f}{closing}      {stratum.instances:9d}  "
+            f"{visibility_label(stratum.low, stratum.high)}      {stratum.instances:9d}  "
             f"{stratum.auc_adds_pooled:9.2f}  {stratum.auc_adds_pooled_true_depth:12.2f}  "
             f"{stratum.median_relative_depth_error:18.1%}  {stratum.depth_slope:11.2f}"
         )
