@@ -39,6 +39,22 @@ ENTRY = textwrap.dedent(
     sys.exit(args.run(args))
     """
 )
+# The same entry, killed by SIGKILL the moment last.pt of a given step is on disk: a crash at a known point
+# rather than a race between a polling test and a run that may finish first on a fast machine.
+KILLED_ENTRY = textwrap.dedent(
+    """
+    import os, signal
+    from pathlib import Path
+    from training import loop
+    KILL_AFTER_STEP = int(os.environ["KILL_AFTER_STEP"])
+    saved = loop.atomic_save
+    def save_then_die(data, path):
+        saved(data, path)
+        if Path(path).name == "last.pt" and data["train_state"]["step"] >= KILL_AFTER_STEP:
+            os.kill(os.getpid(), signal.SIGKILL)
+    loop.atomic_save = save_then_die
+    """
+)
 
 
 @pytest.fixture(scope="module")
@@ -352,23 +368,16 @@ def test_kill_and_resume_continues_the_same_schedule(fixture_data, tmp_path):
         "optim.warmup_steps=2", "data.val_split=", "--name", "resumed",
     ]  # fmt: skip
     script = _entry(tmp_path)
-    process = subprocess.Popen([sys.executable, str(script), *args], env=_env(), stderr=subprocess.DEVNULL)
+    killed_script = tmp_path / "killed_entry.py"
+    killed_script.write_text(KILLED_ENTRY + ENTRY)
+    killed = subprocess.run(
+        [sys.executable, str(killed_script), *args], env={**_env(), "KILL_AFTER_STEP": "5"},
+        stderr=subprocess.DEVNULL, timeout=240,
+    )  # fmt: skip
+    assert killed.returncode == -signal.SIGKILL
     last = runs / "resumed" / "last.pt"
-    deadline = time.time() + 240
-    step = 0
-    while time.time() < deadline and process.poll() is None:
-        if last.exists():
-            try:
-                step = torch.load(last, weights_only=True)["train_state"]["step"]
-            except Exception:  # being replaced right now
-                step = 0
-            if step >= 4:  # inside epoch 2
-                break
-        time.sleep(0.2)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
     killed_at = torch.load(last, weights_only=True)["train_state"]
-    assert 4 <= killed_at["step"] < 9, "the run finished before it could be killed"
+    assert killed_at["step"] == 5 and killed_at["epoch"] == 1  # inside epoch 2 (epoch counts those done)
     # What a killed run may leave behind: TensorBoard points flushed after its last checkpoint.
     from torch.utils.tensorboard import SummaryWriter
 
