@@ -428,7 +428,7 @@ def test_sigterm_to_the_process_group_stops_at_a_step_with_a_checkpoint(fixture_
     at a step boundary with last.pt of that step, and --resume goes on from it."""
     runs = tmp_path / "runs"
     args = [
-        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=100",
+        "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}", "epochs=1000",
         "batch_size=1", "max_steps_per_epoch=3", "data.val_split=", "data.workers=1", "--name", "stopped",
     ]  # fmt: skip
     script = _entry(tmp_path)
@@ -438,7 +438,7 @@ def test_sigterm_to_the_process_group_stops_at_a_step_with_a_checkpoint(fixture_
     )  # fmt: skip
     try:
         started = process.stdout.readline()  # printed once the stop handler is in place
-        assert "300 steps" in started, started
+        assert "3000 steps" in started, started
         time.sleep(3.0)  # a few steps in
         os.killpg(process.pid, signal.SIGTERM)
         out, _ = process.communicate(timeout=120)
@@ -447,8 +447,8 @@ def test_sigterm_to_the_process_group_stops_at_a_step_with_a_checkpoint(fixture_
             os.killpg(process.pid, signal.SIGKILL)
     assert process.returncode == 128 + signal.SIGTERM, out
     state = torch.load(runs / "stopped" / "last.pt", weights_only=True)["train_state"]
-    assert 0 < state["step"] < 300
-    assert f"stopped after step {state['step']} of 300 (SIGTERM); last.pt written" in out
+    assert 0 < state["step"] < 3000
+    assert f"stopped after step {state['step']} of 3000 (SIGTERM); last.pt written" in out
     assert state["batches_in_epoch"] == state["step"] - 3 * state["epoch"]
     # resumed with a nearer end: it goes on from the stop to the end of the next epoch
     resumed = [*args[:-2], f"epochs={state['epoch'] + 2}", *args[-2:], "--resume"]
@@ -497,7 +497,7 @@ def test_ddp_ranks_stop_together_when_one_gets_sigterm(fixture_data, tmp_path):
     command = [
         sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29534",
         str(_entry(tmp_path)), "--config", str(CI_CONFIG), f"data.root={fixture_data}", f"runs_dir={runs}",
-        "epochs=200", "batch_size=1", "data.val_split=", "--name", "ddp_stop",
+        "epochs=2000", "batch_size=1", "data.val_split=", "--name", "ddp_stop",
     ]  # fmt: skip
     process = subprocess.Popen(
         command,
@@ -509,7 +509,7 @@ def test_ddp_ranks_stop_together_when_one_gets_sigterm(fixture_data, tmp_path):
     )
     try:
         started = process.stdout.readline()  # rank 0's start line: its handler is in place
-        assert "400 steps" in started, started
+        assert "4000 steps" in started, started
         deadline = time.time() + 60
         rank_one = None
         while rank_one is None and time.time() < deadline:
@@ -524,8 +524,8 @@ def test_ddp_ranks_stop_together_when_one_gets_sigterm(fixture_data, tmp_path):
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
     state = torch.load(runs / "ddp_stop" / "last.pt", weights_only=True)["train_state"]
-    assert 0 < state["step"] < 400
-    assert f"stopped after step {state['step']} of 400 (SIGTERM); last.pt written" in out, out[-2000:]
+    assert 0 < state["step"] < 4000
+    assert f"stopped after step {state['step']} of 4000 (SIGTERM); last.pt written" in out, out[-2000:]
 
 
 @pytest.mark.slow
