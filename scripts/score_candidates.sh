@@ -48,18 +48,22 @@ $TINYPOSE average "$start" "$OUT/end.pt" --output "$OUT/avg.pt"
 $TINYPOSE export --weights "$OUT/avg.pt" --output "$OUT/avg.onnx" --fp16-weights
 cp "$baseline" "$OUT/baseline.onnx"
 
+# score CANDIDATE SPLIT [EVAL FLAGS ...]: OUT/CANDIDATE.onnx on SPLIT, into OUT/CANDIDATE.SPLIT.json (and .txt)
+score() {
+    local candidate=$1 split=$2
+    shift 2
+    $TINYPOSE eval --onnx "$OUT/$candidate.onnx" --data "$DATA" --split "$split" --models "$YCB_MODELS" --no-bop \
+        "$@" --json "$OUT/$candidate.$split.json" >"$OUT/$candidate.$split.txt"
+}
+
 for candidate in end avg baseline; do
-    engine="$OUT/$candidate.onnx"
     against=(--baseline "$baseline")
     if [ "$candidate" = baseline ]; then
         against=()
     fi
     echo "score_candidates: $candidate"
-    $TINYPOSE eval --onnx "$engine" --data "$DATA" --split val_synt --models "$YCB_MODELS" --no-bop \
-        --served --calibrate "${against[@]}" --json "$OUT/$candidate.val_synt.json" >"$OUT/$candidate.val_synt.txt"
-    $TINYPOSE eval --onnx "$engine" --data "$DATA" --split val_synt_wide --models "$YCB_MODELS" --no-bop \
-        --json "$OUT/$candidate.val_synt_wide.json" >"$OUT/$candidate.val_synt_wide.txt"
-    $TINYPOSE eval --onnx "$engine" --data "$DATA" --split val_synt_occ --models "$YCB_MODELS" --no-bop \
-        --served --error-budget --json "$OUT/$candidate.val_synt_occ.json" >"$OUT/$candidate.val_synt_occ.txt"
+    score "$candidate" val_synt --served --calibrate "${against[@]}"
+    score "$candidate" val_synt_wide
+    score "$candidate" val_synt_occ --served --error-budget
 done
 $PYTHON -m training.evaluation.candidates "$OUT"
