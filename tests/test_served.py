@@ -135,8 +135,13 @@ def test_the_threshold_to_serve() -> None:
     # None qualifies (the empty answer at 0.9 does not count): the best F1 again.
     assert choose_threshold(sweep, min_precision=0.99).threshold == 0.3
     served = ServedAnswers([[_detection(1, 0.9, (10, 10, 50, 50))], []], (1, 2), 0.5)
-    points = threshold_sweep(RECORDS, MODELS, served, thresholds=(0.5, 0.95))
+    points = threshold_sweep(RECORDS, served, thresholds=(0.5, 0.95))
     assert [(p.precision, p.recall) for p in points] == [(1.0, pytest.approx(1 / 3)), (1.0, 0.0)]
+    fine = threshold_sweep(RECORDS, served)  # by default 0.05 to 0.95 in steps of 0.01
+    assert len(fine) == 91 and [p.threshold for p in fine[:2] + fine[-1:]] == [0.05, 0.06, 0.95]
+    at_half = next(p for p in fine if p.threshold == 0.5)
+    full = score_answers(RECORDS, MODELS, served, 0.5)  # the served figures at one threshold, counted alike
+    assert (at_half.precision, at_half.recall) == (full.precision, full.recall)
 
 
 def test_duplicates_are_suppressed_after_serving_by_the_service_rule() -> None:

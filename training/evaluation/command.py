@@ -70,7 +70,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--calibrate",
         action="store_true",
-        help="with --served: precision and recall of the served answer at thresholds 0.05-0.95 and the "
+        help="with --served: precision and recall of the served answer at thresholds 0.05-0.95 (steps of "
+        "0.01; every 0.05 printed, all in --json) and the "
         "threshold to serve (the best F1, the highest threshold on near-ties within 0.005, or see "
         "--min-precision); run it on a validation split",
     )
@@ -166,11 +167,12 @@ def _evaluate(args: argparse.Namespace, data: Any, config: Any) -> int:
         if args.calibrate:
             from training.evaluation.served import choose_threshold, threshold_sweep
 
-            sweep = threshold_sweep(data.records, data.models, answers)
-            for point in sweep:
-                print(f"threshold {point.threshold:.2f}: precision {point.precision:.3f}, "
-                      f"recall {point.recall:.3f}")  # fmt: skip
+            sweep = threshold_sweep(data.records, answers)
             chosen = choose_threshold(sweep, args.min_precision)
+            for point in sweep:  # the sweep every 0.05, and the threshold chosen
+                if round(point.threshold * 100) % 5 == 0 or point.threshold == chosen.threshold:
+                    print(f"threshold {point.threshold:.2f}: precision {point.precision:.3f}, "
+                          f"recall {point.recall:.3f}")  # fmt: skip
             print(f"threshold to serve: {chosen.threshold:.2f} (precision {chosen.precision:.3f}, "
                   f"recall {chosen.recall:.3f}); set it with tinypose export --score-threshold")  # fmt: skip
             summary["served"]["calibration"] = {"chosen": chosen.threshold,

@@ -203,15 +203,10 @@ def _match_image(
     return matched, wrong
 
 
-def score_answers(
-    records: Sequence[Any], models: dict[int, Any], served: ServedAnswers, threshold: float | None = None
-) -> ServedScores:
-    """Precision and recall at `threshold` (default: the served one) with IoU >= 0.5 against the visible
-    box, and the per-instance report (best detection at any score)."""
-    threshold = served.default_threshold if threshold is None else threshold
+def _count_matches(records: Sequence[Any], served: ServedAnswers, threshold: float) -> tuple[int, int, int]:
+    """Right detections, detections and instances of the answers kept at `threshold`."""
     known = set(served.obj_ids)
     true_positives = detections = instances = 0
-    per_instance = []
     for record, answer in zip(records, served.answers, strict=True):
         truth = _known_truth(record, known)
         instances += len(truth)
@@ -219,7 +214,26 @@ def score_answers(
         detections += len(kept)
         matched, _ = _match_image(truth, kept)
         true_positives += len(matched)
-        for inst, box in truth:
+    return true_positives, detections, instances
+
+
+def _precision_recall(true_positives: int, detections: int, instances: int) -> tuple[float, float]:
+    """Precision and recall; 1.0 for an empty answer or a split without instances."""
+    precision = true_positives / detections if detections else 1.0
+    return precision, true_positives / instances if instances else 1.0
+
+
+def score_answers(
+    records: Sequence[Any], models: dict[int, Any], served: ServedAnswers, threshold: float | None = None
+) -> ServedScores:
+    """Precision and recall at `threshold` (default: the served one) with IoU >= 0.5 against the visible
+    box, and the per-instance report (best detection at any score)."""
+    threshold = served.default_threshold if threshold is None else threshold
+    true_positives, detections, instances = _count_matches(records, served, threshold)
+    known = set(served.obj_ids)
+    per_instance = []
+    for record, answer in zip(records, served.answers, strict=True):
+        for inst, box in _known_truth(record, known):
             model = models[inst.obj_id]
             mine = [(box_iou(d.box_xyxy, box), d) for d in answer if d.obj_id == inst.obj_id]
             iou, det = max(mine, key=lambda p: (p[0], p[1].score), default=(0.0, None))
@@ -232,9 +246,10 @@ def score_answers(
                 InstanceReport(record.scene_id, record.im_id, inst.obj_id, float(inst.visib_fract),
                                None if det is None else det.score, iou, adds, float(model.diameter_m))
             )  # fmt: skip
+    precision, recall = _precision_recall(true_positives, detections, instances)
     return ServedScores(
-        precision=true_positives / detections if detections else 1.0,
-        recall=true_positives / instances if instances else 1.0,
+        precision=precision,
+        recall=recall,
         detections=detections,
         true_positives=true_positives,
         instances=instances,
@@ -266,17 +281,22 @@ class ThresholdPoint:
     recall: float
 
 
+# The thresholds a calibration tries: 0.05 to 0.95 in steps of 0.01. On the engines' precision-recall
+# curves one step of 0.05 moves recall by 3-5 points, so a coarser grid, not the model, would decide the
+# operating point.
+CALIBRATION_THRESHOLDS = tuple(round(0.01 * k, 2) for k in range(5, 96))
+
+
 def threshold_sweep(
     records: Sequence[Any],
-    models: dict[int, Any],
     served: ServedAnswers,
-    thresholds: Sequence[float] = tuple(round(0.05 * k, 2) for k in range(1, 20)),
+    thresholds: Sequence[float] = CALIBRATION_THRESHOLDS,
 ) -> list[ThresholdPoint]:
     """Precision and recall of the served answer at each threshold (answers served once at 0)."""
     out = []
     for threshold in thresholds:
-        scores = score_answers(records, models, served, threshold)
-        out.append(ThresholdPoint(float(threshold), scores.precision, scores.recall))
+        precision, recall = _precision_recall(*_count_matches(records, served, threshold))
+        out.append(ThresholdPoint(float(threshold), precision, recall))
     return out
 
 
