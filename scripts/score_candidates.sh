@@ -44,6 +44,9 @@ done
 mkdir -p "$OUT"
 $TINYPOSE export --weights "$run/last.pt" --ema --output "$OUT/end.onnx" --fp16-weights \
     --save-inference-checkpoint "$OUT/end.pt"
+# The end's engine again, from end.pt (float16 storage): the checkpoint a bundle is exported from, so that the
+# engine scored here is the one that would ship.
+$TINYPOSE export --weights "$OUT/end.pt" --output "$OUT/end.onnx" --fp16-weights
 $TINYPOSE average "$start" "$OUT/end.pt" --output "$OUT/avg.pt"
 $TINYPOSE export --weights "$OUT/avg.pt" --output "$OUT/avg.onnx" --fp16-weights
 cp "$baseline" "$OUT/baseline.onnx"
