@@ -88,7 +88,8 @@ def _register_export(subparsers: argparse._SubParsersAction) -> None:
         "--save-inference-checkpoint",
         type=Path,
         metavar="PT",
-        help="also write the deployable checkpoint of --weights: query group 0 only, float16 storage",
+        help="also write the deployable checkpoint of --weights (query group 0 only, float16 storage) and "
+        "export the engine from it, so the engine equals one exported from PT later",
     )
     # `--validate DATA` (the engine scored against its checkpoint) and `--calibration DATA` (the frames of
     # --quantize) are added by training/export_command.py: they read datasets.
@@ -215,6 +216,10 @@ def run_export(args: argparse.Namespace) -> int:
     if args.quantize and args.fp16_weights:
         raise ConfigError("--fp16-weights stores float weights; an --quantize int8 engine stores int8 ones")
     model, checkpoint = _model_from_args(args)
+    if args.save_inference_checkpoint is not None:
+        # The engine is exported from the checkpoint as written (float16 storage), so that it equals the
+        # engine a later `tinypose export --weights` of that checkpoint makes, the one a bundle ships.
+        model, checkpoint = _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
         str(checkpoint.metadata.get("model_version", "unversioned"))
@@ -235,8 +240,6 @@ def run_export(args: argparse.Namespace) -> int:
     )
     if args.quantize:
         path = _quantize(path, args.output, calibration, model.config, input_hw)
-    if args.save_inference_checkpoint is not None:
-        _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
     precision = args.quantize or "float32"
     print(
         f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB,"
@@ -281,7 +284,8 @@ def run_average(args: argparse.Namespace) -> int:
     return 0
 
 
-def _save_inference_checkpoint(checkpoint, output: Path) -> None:
+def _save_inference_checkpoint(checkpoint, output: Path):
+    """Write the deployable form of `checkpoint` and return (model, checkpoint) loaded back from it."""
     import os
 
     import torch
@@ -292,8 +296,9 @@ def _save_inference_checkpoint(checkpoint, output: Path) -> None:
     tmp = output.with_name(output.name + ".tmp")
     torch.save(inference_checkpoint(checkpoint, half=True), tmp)
     os.replace(tmp, output)
-    load_model(output)  # proves it loads strictly into the network its config describes
+    loaded = load_model(output)  # proves it loads strictly into the network its config describes
     print(f"wrote {output} ({output.stat().st_size / 1e6:.1f} MB, group 0, float16 storage)")
+    return loaded
 
 
 def run_info(args: argparse.Namespace) -> int:

@@ -42,11 +42,10 @@ for split in val_synt val_synt_wide val_synt_occ; do
 done
 
 mkdir -p "$OUT"
+# The end's engine is exported from end.pt as written (float16 storage), the checkpoint a bundle is exported
+# from, so the engine scored here is the one that would ship.
 $TINYPOSE export --weights "$run/last.pt" --ema --output "$OUT/end.onnx" --fp16-weights \
     --save-inference-checkpoint "$OUT/end.pt"
-# The end's engine again, from end.pt (float16 storage): the checkpoint a bundle is exported from, so that the
-# engine scored here is the one that would ship.
-$TINYPOSE export --weights "$OUT/end.pt" --output "$OUT/end.onnx" --fp16-weights
 $TINYPOSE average "$start" "$OUT/end.pt" --output "$OUT/avg.pt"
 $TINYPOSE export --weights "$OUT/avg.pt" --output "$OUT/avg.onnx" --fp16-weights
 cp "$baseline" "$OUT/baseline.onnx"

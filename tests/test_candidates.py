@@ -110,11 +110,13 @@ def test_the_script_exports_averages_and_scores_each_candidate_on_the_three_spli
     assert result.returncode == 0, result.stderr
     calls = (tmp_path / "calls.txt").read_text().splitlines()
     out = run / "candidates"
-    assert calls[0].startswith(f"export --weights {run}/last.pt --ema --output {out}/end.onnx --fp16-weights")
-    assert calls[1] == f"export --weights {out}/end.pt --output {out}/end.onnx --fp16-weights"  # what ships
-    assert calls[2] == f"average {tmp_path}/start.pt {out}/end.pt --output {out}/avg.pt"
-    assert calls[3] == f"export --weights {out}/avg.pt --output {out}/avg.onnx --fp16-weights"
-    evals = [call.split() for call in calls[4:]]
+    assert calls[0] == (  # the engine exported from end.pt as written: the one that would ship
+        f"export --weights {run}/last.pt --ema --output {out}/end.onnx --fp16-weights "
+        f"--save-inference-checkpoint {out}/end.pt"
+    )
+    assert calls[1] == f"average {tmp_path}/start.pt {out}/end.pt --output {out}/avg.pt"
+    assert calls[2] == f"export --weights {out}/avg.pt --output {out}/avg.onnx --fp16-weights"
+    evals = [call.split() for call in calls[3:]]
     assert len(evals) == 9 and (out / "baseline.onnx").read_bytes() == b"x"
     for argv in evals:
         name = Path(argv[argv.index("--onnx") + 1]).stem

@@ -178,6 +178,32 @@ def test_export_command_targets_and_the_deprecated_flag(tmp_path, capsys):
     assert not (tmp_path / "x.onnx").exists()
 
 
+def test_the_engine_saved_with_its_inference_checkpoint_equals_one_exported_from_it_later(tmp_path, capsys):
+    from model.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    config = tiny(group_detr=3)
+    with torch.no_grad():  # biases away from float16's grid, so that the storage's rounding would show
+        model = build_model(config).eval()
+        model.class_embed.bias.normal_(0.0, 0.1)
+    save_checkpoint(tmp_path / "train.pt", model, config, {"obj_ids": list(range(1, 22))})
+    size = ["--height", "192", "--width", "256", "--fp16-weights"]
+    first, slim, again = tmp_path / "first.onnx", tmp_path / "slim.pt", tmp_path / "again.onnx"
+    argv = ["export", "--weights", str(tmp_path / "train.pt"), *size, "--output", str(first)]
+    assert run_command([*argv, "--save-inference-checkpoint", str(slim)]) == 0
+    assert run_command(["export", "--weights", str(slim), *size, "--output", str(again)]) == 0
+    capsys.readouterr()
+    weights = [
+        {i.name: onnx.numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
+        for path in (first, again)
+    ]
+    assert weights[0].keys() == weights[1].keys()
+    for name, value in weights[0].items():
+        np.testing.assert_array_equal(value, weights[1][name], err_msg=name)
+    metadata = [{p.key: p.value for p in onnx.load(str(path)).metadata_props} for path in (first, again)]
+    assert metadata[0] == metadata[1]
+
+
 def test_export_help_names_the_targets_and_the_default(capsys):
     parser = argparse.ArgumentParser()
     cli.register(parser.add_subparsers(dest="command"))
