@@ -9,8 +9,14 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from model.errors import ConfigError
+
+if TYPE_CHECKING:
+    import torch
+
+    from model.checkpoint import Checkpoint
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -215,11 +221,15 @@ def run_export(args: argparse.Namespace) -> int:
         raise ConfigError(f"--quantize {args.quantize} needs calibration frames: give --calibration DATA")
     if args.quantize and args.fp16_weights:
         raise ConfigError("--fp16-weights stores float weights; an --quantize int8 engine stores int8 ones")
-    model, checkpoint = _model_from_args(args)
     if args.save_inference_checkpoint is not None:
         # The engine is exported from the checkpoint as written (float16 storage), so that it equals the
         # engine a later `tinypose export --weights` of that checkpoint makes, the one a bundle ships.
-        model, checkpoint = _save_inference_checkpoint(checkpoint, args.save_inference_checkpoint)
+        from model.checkpoint import read_checkpoint
+
+        source = read_checkpoint(args.weights, ema=args.ema)
+        model, checkpoint = _save_inference_checkpoint(source, args.save_inference_checkpoint)
+    else:
+        model, checkpoint = _model_from_args(args)
     input_hw = _input_hw(args, model.config)
     version = args.model_version or (
         str(checkpoint.metadata.get("model_version", "unversioned"))
@@ -284,7 +294,7 @@ def run_average(args: argparse.Namespace) -> int:
     return 0
 
 
-def _save_inference_checkpoint(checkpoint, output: Path):
+def _save_inference_checkpoint(checkpoint: Checkpoint, output: Path) -> tuple[torch.nn.Module, Checkpoint]:
     """Write the deployable form of `checkpoint` and return (model, checkpoint) loaded back from it."""
     import os
 

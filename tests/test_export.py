@@ -193,14 +193,12 @@ def test_the_engine_saved_with_its_inference_checkpoint_equals_one_exported_from
     assert run_command([*argv, "--save-inference-checkpoint", str(slim)]) == 0
     assert run_command(["export", "--weights", str(slim), *size, "--output", str(again)]) == 0
     capsys.readouterr()
-    weights = [
-        {i.name: onnx.numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
-        for path in (first, again)
-    ]
+    protos = [onnx.load(str(path)) for path in (first, again)]
+    weights = [{i.name: onnx.numpy_helper.to_array(i) for i in proto.graph.initializer} for proto in protos]
     assert weights[0].keys() == weights[1].keys()
     for name, value in weights[0].items():
         np.testing.assert_array_equal(value, weights[1][name], err_msg=name)
-    metadata = [{p.key: p.value for p in onnx.load(str(path)).metadata_props} for path in (first, again)]
+    metadata = [{p.key: p.value for p in proto.metadata_props} for proto in protos]
     assert metadata[0] == metadata[1]
 
 
